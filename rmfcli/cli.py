@@ -1,0 +1,63 @@
+"""The ``rmfcli`` command line.
+
+Each command parses and validates its options, then calls one library function. Heavy imports
+(torch, pybullet, open3d, rerun) happen inside the commands so that ``rmfcli --help`` is
+instant. This is the only module that turns ``RmfError`` into a one-line message and an exit
+code.
+"""
+
+from __future__ import annotations
+
+import functools
+import sys
+from collections.abc import Callable
+from typing import Any, TypeVar
+
+import click
+
+from rmfcli import __version__
+
+F = TypeVar("F", bound=Callable[..., Any])
+
+EXIT_USAGE = 2
+
+
+def fail(message: str, code: int = EXIT_USAGE) -> None:
+    """Print one line on stderr and exit with ``code``."""
+    click.echo(f"rmfcli: error: {message}", err=True)
+    sys.exit(code)
+
+
+def user_errors(func: F) -> F:
+    """Turn the library's ``RmfError`` (and a missing file) into one line and exit code 2."""
+
+    @functools.wraps(func)
+    def wrapper(*args: Any, **kwargs: Any) -> Any:
+        from rmfcli.errors import RmfError
+
+        try:
+            return func(*args, **kwargs)
+        except RmfError as err:
+            fail(str(err).splitlines()[0] if str(err) else type(err).__name__)
+        except FileNotFoundError as err:
+            fail(f"{err.filename or err}: no such file or directory")
+        except KeyboardInterrupt:
+            fail("interrupted", code=130)
+
+    return wrapper  # type: ignore[return-value]
+
+
+@click.group(context_settings={"help_option_names": ["-h", "--help"]})
+@click.version_option(__version__, prog_name="rmfcli")
+def cli() -> None:
+    """Train, evaluate and test a LiDAR-based collision-avoidance policy for the RMF quadcopter."""
+
+
+def main() -> None:
+    """Console entry point."""
+    cli(prog_name="rmfcli")
+
+
+# Commands live in their own modules and register themselves on ``cli``; importing them here
+# is cheap because each imports its heavy dependencies inside the command body.
+from rmfcli import commands as _commands  # noqa: E402,F401

@@ -1,0 +1,3 @@
+"""CLI commands, one module per command group; each registers itself on ``rmfcli.cli.cli``."""
+
+from rmfcli.commands import sim_commands  # noqa: F401

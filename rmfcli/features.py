@@ -1,0 +1,191 @@
+"""Observation features of SPEC §3 (thesis §6.4, Eq. 6.4–6.7), pure numpy.
+
+One implementation is shared by the simulator and by bag replay, so that a policy sees the same
+numbers in both. Conventions (SPEC §3):
+
+* ``s_pc``: N azimuth sectors × K elevation stacks, the smallest range ‖p‖ in each bin, the
+  feature's max range where a bin is empty. Sector i holds azimuth φ ∈ [i·2π/N, (i+1)·2π/N),
+  φ ∈ [0, 2π) counter-clockwise from +x of the body frame. Stacks are equal bands of the polar
+  angle θ (from +z, growing downwards) over the elevation range: stack k holds
+  θ ∈ [θ_min + k·w, θ_min + (k+1)·w), the last band closed, so stack 0 is the highest band.
+  Points outside the elevation band are ignored. Ordering is sector-major.
+* ``s_odom``: [p_ref − p, −v] in the world frame.
+* ``s_te``: the vector from the RMF position to its projection on the line through the previous
+  and the current waypoint.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+from rmfcli.errors import ConfigError
+
+FloatArray = npt.NDArray[np.floating[Any]]
+
+# A point that lies on a bin edge (to within this fraction of a bin) belongs to the upper bin,
+# as the half-open intervals above say; without it rounding in atan2 would decide.
+_EDGE_TOLERANCE_BINS = 1e-6
+
+
+@dataclass(frozen=True)
+class FeatureParams:
+    """Parameters of ``s_pc``; stored with every trained policy.
+
+    Attributes:
+        sectors: N, azimuth sectors in the xy-plane of the body frame.
+        stacks: K, elevation bands per sector.
+        elevation_min_deg: lower edge of the elevation band, degrees above the xy-plane.
+        elevation_max_deg: upper edge of the elevation band, degrees.
+        max_range_m: value of an empty bin; ranges beyond it are clipped to it, metres.
+    """
+
+    sectors: int = 8
+    stacks: int = 3
+    elevation_min_deg: float = -22.5
+    elevation_max_deg: float = 22.5
+    max_range_m: float = 20.0
+
+    def __post_init__(self) -> None:
+        if self.sectors < 1:
+            raise ConfigError(f"sectors must be ≥ 1, got {self.sectors}")
+        if self.stacks < 1:
+            raise ConfigError(f"stacks must be ≥ 1, got {self.stacks}")
+        if not -90.0 <= self.elevation_min_deg < self.elevation_max_deg <= 90.0:
+            raise ConfigError(
+                "elevation range must satisfy -90 ≤ min < max ≤ 90 degrees, got "
+                f"{self.elevation_min_deg}…{self.elevation_max_deg}"
+            )
+        if not (self.max_range_m > 0 and math.isfinite(self.max_range_m)):
+            raise ConfigError(f"max range must be a positive number of metres, got {self.max_range_m}")
+
+    @property
+    def size(self) -> int:
+        """N·K, the length of ``s_pc``."""
+        return self.sectors * self.stacks
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> FeatureParams:
+        return cls(**data)
+
+
+def bin_indices(points_body: FloatArray, params: FeatureParams) -> npt.NDArray[np.intp]:
+    """The ``s_pc`` bin of each point, −1 for points outside the elevation band or at the origin.
+
+    Args:
+        points_body: (M, 3) points or ray directions, body frame (x forward, z up).
+        params: the feature layout.
+
+    Returns:
+        (M,) int, bin = sector·K + stack, or −1.
+    """
+    p = np.asarray(points_body, dtype=np.float64)
+    x, y, z = p[:, 0], p[:, 1], p[:, 2]
+    rho = np.hypot(x, y)
+    # Polar angle from +z: 0 straight up, π straight down.
+    theta = np.arctan2(rho, z)
+    theta_min = math.radians(90.0 - params.elevation_max_deg)
+    theta_max = math.radians(90.0 - params.elevation_min_deg)
+    band = (theta - theta_min) / ((theta_max - theta_min) / params.stacks)
+    stack = np.floor(band + _EDGE_TOLERANCE_BINS).astype(np.intp)
+    # The band is closed at both ends: θ_max itself belongs to the last stack.
+    stack[(stack == params.stacks) & (band <= params.stacks + _EDGE_TOLERANCE_BINS)] = (
+        params.stacks - 1
+    )
+    phi = np.mod(np.arctan2(y, x), 2.0 * math.pi)
+    sector = np.floor(phi / (2.0 * math.pi / params.sectors) + _EDGE_TOLERANCE_BINS).astype(np.intp)
+    sector %= params.sectors
+    valid = (stack >= 0) & (stack < params.stacks) & ((rho > 0) | (z != 0))
+    return np.where(valid, sector * params.stacks + stack, -1)
+
+
+def pointcloud_features(points_body: FloatArray, params: FeatureParams) -> npt.NDArray[np.float32]:
+    """``s_pc`` (Eq. 6.4) from an arbitrary cloud.
+
+    Args:
+        points_body: (M, 3) points, metres, body frame. NaN rows are ignored.
+        params: the feature layout.
+
+    Returns:
+        (N·K,) float32, metres, sector-major, each in (0, max_range_m].
+    """
+    pts = np.asarray(points_body)
+    if pts.ndim != 2 or pts.shape[1] != 3:
+        raise ValueError(f"points must be (M, 3), got {pts.shape}")
+    pts = pts[np.isfinite(pts).all(axis=1)]
+    out = np.full(params.size, params.max_range_m**2, dtype=np.float64)
+    if len(pts):
+        bins = bin_indices(pts, params)
+        keep = bins >= 0
+        r2 = np.einsum("ij,ij->i", pts[keep], pts[keep], dtype=np.float64)
+        np.minimum.at(out, bins[keep], r2)
+    return np.sqrt(np.minimum(out, params.max_range_m**2)).astype(np.float32)
+
+
+class RangeImageFeatures:
+    """``s_pc`` for a LiDAR whose ray directions are fixed: the simulator's fast path.
+
+    The bins of the rays are computed once; each scan is then a permutation and a
+    ``np.minimum.reduceat`` over the ranges, with the same result as ``pointcloud_features``
+    applied to the hit points.
+    """
+
+    def __init__(self, directions_body: FloatArray, params: FeatureParams) -> None:
+        """Args:
+        directions_body: (R, 3) unit ray directions, body frame.
+        params: the feature layout.
+        """
+        self.params = params
+        bins = bin_indices(directions_body, params)
+        order = np.argsort(bins, kind="stable")
+        sorted_bins = bins[order]
+        first = np.searchsorted(sorted_bins, 0)
+        self._order = order[first:]
+        sorted_bins = sorted_bins[first:]
+        self._present = np.unique(sorted_bins)
+        self._starts = np.searchsorted(sorted_bins, self._present)
+
+    def __call__(self, ranges_m: FloatArray) -> npt.NDArray[np.float32]:
+        """Args:
+            ranges_m: (R,) range per ray, metres, ``inf`` (or anything > max range) for a miss.
+
+        Returns:
+            (N·K,) float32, metres.
+        """
+        out = np.full(self.params.size, self.params.max_range_m, dtype=np.float32)
+        if len(self._present):
+            mins = np.minimum.reduceat(np.asarray(ranges_m)[self._order], self._starts)
+            out[self._present] = np.minimum(mins, self.params.max_range_m)
+        return out
+
+
+def odometry_features(
+    goal_world: FloatArray, position_world: FloatArray, velocity_world: FloatArray
+) -> npt.NDArray[np.float32]:
+    """``s_odom`` (Eq. 6.5): [p_ref − p, −v], world frame, metres and m/s. Shape (6,)."""
+    return np.concatenate(
+        [np.asarray(goal_world) - np.asarray(position_world), -np.asarray(velocity_world)]
+    ).astype(np.float32)
+
+
+def tracking_error(
+    position_world: FloatArray, previous_waypoint: FloatArray, waypoint: FloatArray
+) -> npt.NDArray[np.float32]:
+    """``s_te`` (Eq. 6.7): the vector from P to its projection on the line W₁W₂, world frame.
+
+    When W₁ = W₂ the line degenerates to the point W₂. Shape (3,), metres.
+    """
+    p = np.asarray(position_world, dtype=np.float64)
+    w1 = np.asarray(previous_waypoint, dtype=np.float64)
+    w2 = np.asarray(waypoint, dtype=np.float64)
+    u = w2 - w1
+    uu = float(u @ u)
+    foot = w2 if uu < 1e-12 else w1 + u * (float((p - w1) @ u) / uu)
+    return (foot - p).astype(np.float32)

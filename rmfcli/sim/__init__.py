@@ -1,0 +1,1 @@
+"""The simulator: worlds, vehicle dynamics and control, LiDAR, and the gymnasium environments."""

@@ -1,0 +1,142 @@
+"""World geometry: obstacle primitives, the thesis' named shapes, and the ``World`` record.
+
+Units are metres, frame {w}, z up. A world is immutable; re-shuffling builds a new one, and
+every consumer (PyBullet bodies, the ray-casting scene, plots) is built from the same record,
+so the physics and the LiDAR never see different obstacles.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Union
+
+import numpy as np
+import numpy.typing as npt
+
+Vec3 = tuple[float, float, float]
+
+
+@dataclass(frozen=True)
+class Box:
+    """A solid box. ``center`` is its centroid; ``yaw_deg`` rotates it about z."""
+
+    center: Vec3
+    size: Vec3
+    yaw_deg: float = 0.0
+
+
+@dataclass(frozen=True)
+class Cylinder:
+    """A vertical solid cylinder; ``center`` is its centroid."""
+
+    center: Vec3
+    radius: float
+    height: float
+
+
+@dataclass(frozen=True)
+class Pyramid:
+    """A square pyramid standing on its base; ``center`` is the centre of the base face."""
+
+    center: Vec3
+    base: float
+    height: float
+    yaw_deg: float = 0.0
+
+
+Obstacle = Union[Box, Cylinder, Pyramid]
+
+# The thesis' named shapes (Fig. 6.8), defined once here. Heights are chosen for flight at
+# z ≈ 0.5–6 m: a pillar is taller than any flight height, a t-block low enough to fly over,
+# a u-block an arch to fly under, a pyramid a square pyramid on the floor.
+PILLAR_SIDE_M = 1.0
+PILLAR_HEIGHT_M = 10.0
+T_BLOCK_LENGTH_M = 3.0
+T_BLOCK_WIDTH_M = 0.8
+T_BLOCK_HEIGHT_M = 1.5
+U_BLOCK_SPAN_M = 3.0  # clear width between the legs
+U_BLOCK_LEG_M = 0.8  # side of each square leg
+U_BLOCK_CLEARANCE_M = 3.0  # height of the opening
+U_BLOCK_BEAM_M = 0.8  # thickness of the top beam
+PYRAMID_BASE_M = 3.0
+PYRAMID_HEIGHT_M = 2.5
+# Obstacles standing on the floor start this far below z = 0: rays cast at the joint between
+# floor and wall slip through a few of PyBullet's contacts otherwise (MEASURED.md).
+FLOOR_SINK_M = 0.1
+
+SHAPE_TYPES = ("pillar", "t-block", "u-block", "pyramid")
+
+
+def _rotate_xy(dx: float, dy: float, yaw_rad: float) -> tuple[float, float]:
+    c, s = math.cos(yaw_rad), math.sin(yaw_rad)
+    return c * dx - s * dy, s * dx + c * dy
+
+
+def named_shape(kind: str, x: float, y: float, yaw_deg: float = 0.0) -> tuple[Obstacle, ...]:
+    """The primitives of one of the thesis' named shapes standing on the floor at (x, y).
+
+    Raises:
+        ValueError: for an unknown ``kind`` (the known ones are ``SHAPE_TYPES``).
+    """
+    yaw = math.radians(yaw_deg)
+
+    def box(dx: float, dy: float, sx: float, sy: float, z0: float, z1: float) -> Box:
+        ox, oy = _rotate_xy(dx, dy, yaw)
+        return Box((x + ox, y + oy, 0.5 * (z0 + z1)), (sx, sy, z1 - z0), yaw_deg)
+
+    if kind == "pillar":
+        return (box(0, 0, PILLAR_SIDE_M, PILLAR_SIDE_M, -FLOOR_SINK_M, PILLAR_HEIGHT_M),)
+    if kind == "t-block":
+        bar = box(0, 0.5 * (T_BLOCK_LENGTH_M - T_BLOCK_WIDTH_M), T_BLOCK_LENGTH_M,
+                  T_BLOCK_WIDTH_M, -FLOOR_SINK_M, T_BLOCK_HEIGHT_M)
+        stem = box(0, -0.5 * T_BLOCK_WIDTH_M, T_BLOCK_WIDTH_M,
+                   T_BLOCK_LENGTH_M - T_BLOCK_WIDTH_M, -FLOOR_SINK_M, T_BLOCK_HEIGHT_M)
+        return (bar, stem)
+    if kind == "u-block":
+        off = 0.5 * (U_BLOCK_SPAN_M + U_BLOCK_LEG_M)
+        top = U_BLOCK_CLEARANCE_M + U_BLOCK_BEAM_M
+        return (
+            box(-off, 0, U_BLOCK_LEG_M, U_BLOCK_LEG_M, -FLOOR_SINK_M, top),
+            box(off, 0, U_BLOCK_LEG_M, U_BLOCK_LEG_M, -FLOOR_SINK_M, top),
+            box(0, 0, U_BLOCK_SPAN_M, U_BLOCK_LEG_M, U_BLOCK_CLEARANCE_M, top),
+        )
+    if kind == "pyramid":
+        return (Pyramid((x, y, 0.0), PYRAMID_BASE_M, PYRAMID_HEIGHT_M, yaw_deg),)
+    raise ValueError(f"unknown shape type {kind!r}; known: {', '.join(SHAPE_TYPES)}")
+
+
+@dataclass(frozen=True)
+class World:
+    """A world: obstacles, an optional floor, a spawn and the waypoints to visit in order.
+
+    Attributes:
+        name: the world's name.
+        obstacles: every solid primitive (named shapes already expanded).
+        floor_size: (sx, sy) of the collidable floor at z = 0 centred on the origin, or None.
+        spawn: where the RMF starts, metres, {w}; yaw 0.
+        waypoints: (M, 3) waypoints, metres, {w}; the last is the goal.
+        source: the file it was loaded from, if any.
+    """
+
+    name: str
+    obstacles: tuple[Obstacle, ...] = ()
+    floor_size: tuple[float, float] | None = (20.0, 20.0)
+    spawn: Vec3 = (0.0, 0.0, 1.0)
+    waypoints: tuple[Vec3, ...] = ()
+    source: str | None = field(default=None, compare=False)
+
+    def waypoint_array(self) -> npt.NDArray[np.float64]:
+        """(M, 3) waypoints, metres, {w}."""
+        return np.asarray(self.waypoints, dtype=np.float64).reshape(-1, 3)
+
+    def extent(self) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
+        """Axis-aligned bounds (lo, hi) of the obstacles, floor, spawn and waypoints, metres."""
+        from rmfcli.sim.mesh import world_mesh
+
+        pts = [np.asarray([self.spawn]), self.waypoint_array()]
+        vertices, _ = world_mesh(self)
+        if len(vertices):
+            pts.append(vertices)
+        allpts = np.concatenate([p for p in pts if len(p)])
+        return allpts.min(axis=0), allpts.max(axis=0)
