@@ -1,0 +1,413 @@
+"""World files (SPEC §10): load, validate and write the YAML description of a world.
+
+A world file holds a name, an optional floor, solid primitives, the thesis' named shapes, a
+spawn and the waypoints; units are metres, frame {w}, z up, angles in degrees about z. Every
+mistake is reported as a ``WorldError`` whose first line names the file, the line and the
+reason, e.g. ``worlds/s.yaml:12: boxes[3].size[1]: must be > 0, got -2``. Line numbers come
+from the YAML node tree (``yaml.compose``), so the loader walks nodes rather than plain data.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+
+from rmfcli.errors import WorldError
+from rmfcli.sim.clearance import RMF_CLEARANCE_M, signed_distance
+from rmfcli.sim.world import SHAPE_TYPES, Box, Cylinder, Obstacle, Pyramid, Vec3, World, named_shape
+
+TOP_KEYS = ("name", "floor", "boxes", "cylinders", "pyramids", "shapes", "spawn", "waypoints")
+_REQUIRED_TOP = ("name", "spawn", "waypoints")
+WORLD_SUFFIXES = (".yaml", ".yml")
+
+
+@dataclass(frozen=True)
+class _Ctx:
+    """Where we are: the file's name (for messages) and a dotted path into the document."""
+
+    source: str
+    where: str
+
+    def at(self, key: str | int) -> _Ctx:
+        if isinstance(key, int):
+            return _Ctx(self.source, f"{self.where}[{key}]")
+        return _Ctx(self.source, f"{self.where}.{key}" if self.where else key)
+
+    def error(self, node: yaml.Node | None, reason: str) -> WorldError:
+        line = f":{node.start_mark.line + 1}" if node is not None else ""
+        prefix = f"{self.where}: " if self.where else ""
+        return WorldError(f"{self.source}{line}: {prefix}{reason}")
+
+
+_SCALAR = yaml.SafeLoader("")
+
+
+def _kind(node: yaml.Node) -> str:
+    if isinstance(node, yaml.MappingNode):
+        return "a mapping"
+    if isinstance(node, yaml.SequenceNode):
+        return "a list"
+    value = _SCALAR.construct_object(node)
+    return "nothing" if value is None else f"{type(value).__name__} {value!r}"
+
+
+def _mapping(node: yaml.Node, ctx: _Ctx, known: Iterable[str],
+             required: Iterable[str] = ()) -> dict[str, tuple[yaml.Node, yaml.Node]]:
+    """The entries of a mapping node by key, as (key node, value node); unknown keys rejected."""
+    if not isinstance(node, yaml.MappingNode):
+        raise ctx.error(node, f"expected a mapping, got {_kind(node)}")
+    known = tuple(known)
+    out: dict[str, tuple[yaml.Node, yaml.Node]] = {}
+    for key_node, value_node in node.value:
+        key = _SCALAR.construct_object(key_node) if isinstance(key_node, yaml.ScalarNode) else None
+        if not isinstance(key, str):
+            raise ctx.error(key_node, f"keys must be strings, got {_kind(key_node)}")
+        if key not in known:
+            raise ctx.error(key_node, f"unknown key {key!r}; known keys: {', '.join(known)}")
+        if key in out:
+            raise ctx.error(key_node, f"duplicate key {key!r}")
+        out[key] = (key_node, value_node)
+    for key in required:
+        if key not in out:
+            raise ctx.error(node, f"missing key {key!r}")
+    return out
+
+
+def _sequence(node: yaml.Node, ctx: _Ctx) -> list[yaml.Node]:
+    if not isinstance(node, yaml.SequenceNode):
+        raise ctx.error(node, f"expected a list, got {_kind(node)}")
+    return list(node.value)
+
+
+def _number(node: yaml.Node, ctx: _Ctx, positive: bool = False) -> float:
+    value = _SCALAR.construct_object(node) if isinstance(node, yaml.ScalarNode) else None
+    # bool is an int in Python, but `size: [yes, 1, 1]` is surely a mistake.
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise ctx.error(node, f"expected a number, got {_kind(node)}")
+    x = float(value)
+    if not math.isfinite(x):
+        raise ctx.error(node, f"must be finite, got {value}")
+    if positive and x <= 0.0:
+        raise ctx.error(node, f"must be > 0, got {value}")
+    return x
+
+
+def _vector(node: yaml.Node, ctx: _Ctx, length: int, positive: bool = False) -> tuple[float, ...]:
+    items = _sequence(node, ctx)
+    if len(items) != length:
+        raise ctx.error(node, f"expected {length} numbers, got {len(items)}")
+    return tuple(_number(n, ctx.at(i), positive) for i, n in enumerate(items))
+
+
+def _vec3(node: yaml.Node, ctx: _Ctx, positive: bool = False) -> Vec3:
+    x, y, z = _vector(node, ctx, 3, positive)
+    return (x, y, z)
+
+
+def _string(node: yaml.Node, ctx: _Ctx) -> str:
+    value = _SCALAR.construct_object(node) if isinstance(node, yaml.ScalarNode) else None
+    if not isinstance(value, str) or not value.strip():
+        raise ctx.error(node, f"expected a non-empty string, got {_kind(node)}")
+    return value
+
+
+def _yaw(entries: dict[str, tuple[yaml.Node, yaml.Node]], ctx: _Ctx) -> float:
+    return _number(entries["yaw"][1], ctx.at("yaw")) if "yaw" in entries else 0.0
+
+
+def _parse_box(node: yaml.Node, ctx: _Ctx) -> list[Obstacle]:
+    e = _mapping(node, ctx, ("center", "size", "yaw"), ("center", "size"))
+    return [Box(_vec3(e["center"][1], ctx.at("center")),
+                _vec3(e["size"][1], ctx.at("size"), positive=True), _yaw(e, ctx))]
+
+
+def _parse_cylinder(node: yaml.Node, ctx: _Ctx) -> list[Obstacle]:
+    e = _mapping(node, ctx, ("center", "radius", "height"), ("center", "radius", "height"))
+    return [Cylinder(_vec3(e["center"][1], ctx.at("center")),
+                     _number(e["radius"][1], ctx.at("radius"), positive=True),
+                     _number(e["height"][1], ctx.at("height"), positive=True))]
+
+
+def _parse_pyramid(node: yaml.Node, ctx: _Ctx) -> list[Obstacle]:
+    e = _mapping(node, ctx, ("center", "base", "height", "yaw"), ("center", "base", "height"))
+    return [Pyramid(_vec3(e["center"][1], ctx.at("center")),
+                    _number(e["base"][1], ctx.at("base"), positive=True),
+                    _number(e["height"][1], ctx.at("height"), positive=True), _yaw(e, ctx))]
+
+
+def _parse_shape(node: yaml.Node, ctx: _Ctx) -> list[Obstacle]:
+    e = _mapping(node, ctx, ("type", "position", "yaw"), ("type", "position"))
+    kind = _string(e["type"][1], ctx.at("type"))
+    if kind not in SHAPE_TYPES:
+        raise ctx.at("type").error(
+            e["type"][1], f"unknown shape type {kind!r}; known: {', '.join(SHAPE_TYPES)}")
+    x, y = _vector(e["position"][1], ctx.at("position"), 2)
+    return list(named_shape(kind, x, y, _yaw(e, ctx)))
+
+
+_PARSERS: dict[str, Callable[[yaml.Node, _Ctx], list[Obstacle]]] = {
+    "boxes": _parse_box,
+    "cylinders": _parse_cylinder,
+    "pyramids": _parse_pyramid,
+    "shapes": _parse_shape,
+}
+
+
+def _describe(obstacle: Obstacle) -> str:
+    return type(obstacle).__name__.lower()
+
+
+def parse_world(text: str, source: str = "<string>") -> World:
+    """The world described by the YAML ``text``; ``source`` names it in error messages.
+
+    Raises:
+        WorldError: with ``source``, the line and the reason for the first problem found.
+    """
+    root_ctx = _Ctx(source, "")
+    try:
+        root = yaml.compose(text, Loader=yaml.SafeLoader)
+    except yaml.MarkedYAMLError as err:
+        mark = err.problem_mark or err.context_mark
+        line = f":{mark.line + 1}" if mark is not None else ""
+        raise WorldError(f"{source}{line}: not valid YAML: {err.problem or err}") from err
+    except yaml.YAMLError as err:
+        raise WorldError(f"{source}: not valid YAML: {err}") from err
+    if root is None:
+        raise WorldError(f"{source}: the file is empty; a world needs at least "
+                         f"{', '.join(_REQUIRED_TOP)}")
+    top = _mapping(root, root_ctx, TOP_KEYS, _REQUIRED_TOP)
+
+    name = _string(top["name"][1], root_ctx.at("name"))
+    floor_size: tuple[float, float] | None = None
+    if "floor" in top:
+        fnode = top["floor"][1]
+        fctx = root_ctx.at("floor")
+        fe = _mapping(fnode, fctx, ("size",), ("size",))
+        sx, sy = _vector(fe["size"][1], fctx.at("size"), 2, positive=True)
+        floor_size = (sx, sy)
+
+    obstacles: list[Obstacle] = []
+    labels: list[str] = []  # where each obstacle came from, for messages
+    for key, parse in _PARSERS.items():
+        if key not in top:
+            continue
+        for i, item in enumerate(_sequence(top[key][1], root_ctx.at(key))):
+            parts = parse(item, root_ctx.at(key).at(i))
+            obstacles.extend(parts)
+            labels.extend([f"{key}[{i}] (line {item.start_mark.line + 1})"] * len(parts))
+
+    spawn_node = top["spawn"][1]
+    spawn = _vec3(spawn_node, root_ctx.at("spawn"))
+    wp_ctx = root_ctx.at("waypoints")
+    wp_nodes = _sequence(top["waypoints"][1], wp_ctx)
+    if not wp_nodes:
+        raise wp_ctx.error(top["waypoints"][1], "a world needs at least one waypoint (the goal)")
+    waypoints = tuple(_vec3(n, wp_ctx.at(i)) for i, n in enumerate(wp_nodes))
+
+    world = World(name=name, obstacles=tuple(obstacles), floor_size=floor_size, spawn=spawn,
+                  waypoints=waypoints, source=source)
+    problem = _first_clearance_problem(world, [spawn_node, *wp_nodes], labels, source)
+    if problem is not None:
+        raise problem
+    return world
+
+
+def _first_clearance_problem(world: World, point_nodes: list[yaml.Node] | None,
+                             obstacle_labels: list[str] | None,
+                             source: str | None) -> WorldError | None:
+    """The error for a spawn or waypoint too close to a solid, or None when all are clear."""
+    points = np.vstack([np.asarray(world.spawn, dtype=np.float64), world.waypoint_array()])
+    labels = ["spawn"] + [f"waypoints[{i}]" for i in range(len(world.waypoints))]
+    solids: list[Obstacle] = list(world.obstacles)
+    per_solid = np.stack(
+        [signed_distance(points, [o]) for o in solids]
+        + ([signed_distance(points, (), world.floor_size)] if world.floor_size else []),
+        axis=1,
+    ) if solids or world.floor_size else np.full((len(points), 1), math.inf)
+    nearest = per_solid.argmin(axis=1)
+    clearance = per_solid[np.arange(len(points)), nearest]
+    prefix = source or world.source or world.name
+    for i, (label, d) in enumerate(zip(labels, clearance, strict=True)):
+        if world.floor_size is not None and points[i, 2] < 0.0 and _over_floor(points[i], world):
+            reason = f"{label} {_fmt_point(points[i])} is below the floor (z < 0)"
+        elif d < RMF_CLEARANCE_M:
+            j = int(nearest[i])
+            if j < len(solids):
+                what = (obstacle_labels[j] if obstacle_labels is not None
+                        else f"obstacle #{j} ({_describe(solids[j])})")
+            else:
+                what = "the floor"
+            where = "inside" if d < 0 else f"{d:.2f} m from"
+            reason = (f"{label} {_fmt_point(points[i])} is {where} {what}; the RMF needs "
+                      f"≥ {RMF_CLEARANCE_M} m of clearance from every solid")
+        else:
+            continue
+        line = f":{point_nodes[i].start_mark.line + 1}" if point_nodes is not None else ""
+        return WorldError(f"{prefix}{line}: {reason}")
+    return None
+
+
+def _over_floor(point: np.ndarray, world: World) -> bool:
+    assert world.floor_size is not None
+    return bool(abs(point[0]) <= 0.5 * world.floor_size[0]
+                and abs(point[1]) <= 0.5 * world.floor_size[1])
+
+
+def _fmt_point(p: Iterable[float]) -> str:
+    return "(" + ", ".join(f"{x:g}" for x in p) + ")"
+
+
+def check_world(world: World) -> None:
+    """Check a world built in code the way a world file is checked: spawn and waypoints clear.
+
+    Raises:
+        WorldError: naming the world and the first point too close to a solid.
+    """
+    if not world.waypoints:
+        raise WorldError(f"{world.source or world.name}: a world needs at least one waypoint")
+    problem = _first_clearance_problem(world, None, None, None)
+    if problem is not None:
+        raise problem
+
+
+def load_world_file(path: str | os.PathLike[str]) -> World:
+    """The world in the YAML file at ``path``.
+
+    Raises:
+        WorldError: when the file is missing, unreadable or invalid (file, line, reason).
+    """
+    p = Path(path)
+    try:
+        text = p.read_text(encoding="utf-8")
+    except FileNotFoundError as err:
+        raise WorldError(f"{p}: no such world file") from err
+    except (OSError, UnicodeDecodeError) as err:
+        raise WorldError(f"{p}: cannot read the world file: {err}") from err
+    return parse_world(text, source=str(p))
+
+
+def _bundled_dir() -> Any:
+    return resources.files("rmfcli").joinpath("worlds")
+
+
+def bundled_worlds() -> list[str]:
+    """Names of the worlds shipped with rmfcli, sorted."""
+    return sorted(
+        entry.name[: -len(".yaml")]
+        for entry in _bundled_dir().iterdir()
+        if entry.name.endswith(".yaml")
+    )
+
+
+def load_world(name_or_path: str | os.PathLike[str]) -> World:
+    """A bundled world by name (``straight``), or the world file at a path (``my/w.yaml``).
+
+    A string counts as a path when it ends in .yaml / .yml or names an existing file.
+
+    Raises:
+        WorldError: for an unknown name (listing the bundled ones) or an invalid file.
+    """
+    s = os.fspath(name_or_path)
+    if s.endswith(WORLD_SUFFIXES) or os.sep in s or Path(s).is_file():
+        return load_world_file(s)
+    entry = _bundled_dir().joinpath(f"{s}.yaml")
+    if not entry.is_file():
+        raise WorldError(
+            f"unknown world {s!r}; bundled worlds: {', '.join(bundled_worlds())} "
+            "(or give the path of a .yaml world file)")
+    return parse_world(entry.read_text(encoding="utf-8"), source=f"{s}.yaml")
+
+
+# --- writing -------------------------------------------------------------------------------
+
+def _num(x: float) -> str:
+    """A number as YAML: integral values without a decimal point, the rest exactly (repr)."""
+    x = float(x)
+    if x.is_integer() and abs(x) < 1e15:
+        return str(int(x))
+    return repr(x)
+
+
+def _flow(value: Any) -> str:
+    if isinstance(value, dict):
+        return "{" + ", ".join(f"{k}: {_flow(v)}" for k, v in value.items()) + "}"
+    if isinstance(value, (list, tuple)):
+        return "[" + ", ".join(_flow(v) for v in value) + "]"
+    if isinstance(value, bool) or value is None:
+        return yaml.safe_dump(value).split("\n")[0]
+    if isinstance(value, (int, float)):
+        return _num(value)
+    return str(yaml.safe_dump(str(value), default_style=None).split("\n")[0])
+
+
+def format_world_yaml(doc: dict[str, Any], comments: dict[str, str] | None = None,
+                      header: str = "") -> str:
+    """YAML text for a world document (the dict form of a world file), one item per line.
+
+    ``comments`` maps a top-level key to a comment line written above it; ``header`` is
+    written first as comment lines. Keys are written in ``TOP_KEYS`` order.
+    """
+    unknown = set(doc) - set(TOP_KEYS)
+    if unknown:
+        raise ValueError(f"unknown world keys: {sorted(unknown)}")
+    comments = comments or {}
+    lines = [f"# {h}".rstrip() for h in header.splitlines()]
+    for key in TOP_KEYS:
+        if key not in doc:
+            continue
+        if key in comments:
+            lines.extend(f"# {c}" for c in comments[key].splitlines())
+        value = doc[key]
+        if key in ("boxes", "cylinders", "pyramids", "shapes", "waypoints"):
+            lines.append(f"{key}:")
+            lines.extend(f"  - {_flow(item)}" for item in value)
+        else:
+            lines.append(f"{key}: {_flow(value)}")
+    return "\n".join(lines) + "\n"
+
+
+def world_document(world: World) -> dict[str, Any]:
+    """The dict form of ``world`` (primitives only: named shapes were expanded on loading)."""
+    doc: dict[str, Any] = {"name": world.name}
+    if world.floor_size is not None:
+        doc["floor"] = {"size": list(world.floor_size)}
+    boxes = [o for o in world.obstacles if isinstance(o, Box)]
+    cylinders = [o for o in world.obstacles if isinstance(o, Cylinder)]
+    pyramids = [o for o in world.obstacles if isinstance(o, Pyramid)]
+    if boxes:
+        doc["boxes"] = [{"center": list(b.center), "size": list(b.size), "yaw": b.yaw_deg}
+                        for b in boxes]
+    if cylinders:
+        doc["cylinders"] = [{"center": list(c.center), "radius": c.radius, "height": c.height}
+                            for c in cylinders]
+    if pyramids:
+        doc["pyramids"] = [{"center": list(p.center), "base": p.base, "height": p.height,
+                            "yaw": p.yaw_deg} for p in pyramids]
+    doc["spawn"] = list(world.spawn)
+    doc["waypoints"] = [list(w) for w in world.waypoints]
+    return doc
+
+
+def dump_world(world: World) -> str:
+    """YAML text that ``parse_world`` turns back into an equal world.
+
+    Obstacles are regrouped by kind (boxes, cylinders, pyramids), so the round trip keeps
+    the set of obstacles but not their order across kinds.
+    """
+    return format_world_yaml(world_document(world))
+
+
+def save_world(world: World, path: str | os.PathLike[str]) -> None:
+    """Write ``world`` to ``path`` via a temporary file, so a failure leaves no half file."""
+    p = Path(path)
+    tmp = p.with_name(p.name + ".tmp")
+    tmp.write_text(dump_world(world), encoding="utf-8")
+    tmp.replace(p)
