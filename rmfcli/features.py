@@ -10,8 +10,8 @@ numbers in both. Conventions (SPEC §3):
   θ ∈ [θ_min + k·w, θ_min + (k+1)·w), the last band closed, so stack 0 is the highest band.
   Points outside the elevation band are ignored. Ordering is sector-major.
 * ``s_odom``: [p_ref − p, −v] in the world frame.
-* ``s_te``: the vector from the RMF position to its projection on the line through the previous
-  and the current waypoint.
+* ``s_te``: the distance from the RMF position to the line through the previous and the current
+  waypoint (the length of the vector from P to its projection on that line).
 """
 
 from __future__ import annotations
@@ -177,10 +177,11 @@ def odometry_features(
 
 def tracking_error(
     position_world: FloatArray, previous_waypoint: FloatArray, waypoint: FloatArray
-) -> npt.NDArray[np.float32]:
-    """``s_te`` (Eq. 6.7): the vector from P to its projection on the line W₁W₂, world frame.
+) -> float:
+    """``s_te`` (Eq. 6.7): distance from P to the line W₁W₂, metres.
 
-    When W₁ = W₂ the line degenerates to the point W₂. Shape (3,), metres.
+    It is the length of the vector from P to its projection on the line. When W₁ = W₂ the line
+    degenerates to the point W₂.
     """
     p = np.asarray(position_world, dtype=np.float64)
     w1 = np.asarray(previous_waypoint, dtype=np.float64)
@@ -188,4 +189,4 @@ def tracking_error(
     u = w2 - w1
     uu = float(u @ u)
     foot = w2 if uu < 1e-12 else w1 + u * (float((p - w1) @ u) / uu)
-    return (foot - p).astype(np.float32)
+    return float(np.linalg.norm(foot - p))

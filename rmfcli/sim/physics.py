@@ -1,0 +1,176 @@
+"""PyBullet owns the rigid body of the RMF, the obstacle bodies and the contacts.
+
+Every PyBullet call passes this module's client id, so several simulations can live in one
+process. Obstacles are rebuilt from a ``World`` record whenever it changes.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+from rmfcli.sim.mesh import floor_box, pyramid_vertices
+from rmfcli.sim.vehicle import GRAVITY_MPS2, AccelerationController, VehicleParams
+from rmfcli.sim.world import Box, Cylinder, Obstacle, Pyramid, World
+
+FloatArray = npt.NDArray[np.float64]
+
+
+def create_static_bodies(pb: Any, client: int, world: World) -> list[int]:
+    """Create one static PyBullet body per obstacle of ``world`` and its floor; their ids."""
+    obstacles: list[Obstacle] = list(world.obstacles)
+    if world.floor_size is not None:
+        obstacles.append(floor_box(world.floor_size))
+    return [_create_static(pb, client, o) for o in obstacles]
+
+
+def _create_static(pb: Any, cid: int, obstacle: Obstacle) -> int:
+    orientation = [0.0, 0.0, 0.0, 1.0]
+    if isinstance(obstacle, Box):
+        shape = pb.createCollisionShape(
+            pb.GEOM_BOX, halfExtents=[0.5 * s for s in obstacle.size], physicsClientId=cid
+        )
+        position = list(obstacle.center)
+        orientation = list(pb.getQuaternionFromEuler([0, 0, math.radians(obstacle.yaw_deg)]))
+    elif isinstance(obstacle, Cylinder):
+        shape = pb.createCollisionShape(
+            pb.GEOM_CYLINDER, radius=obstacle.radius, height=obstacle.height, physicsClientId=cid
+        )
+        position = list(obstacle.center)
+    elif isinstance(obstacle, Pyramid):
+        verts = pyramid_vertices(obstacle)
+        shape = pb.createCollisionShape(
+            pb.GEOM_MESH, vertices=verts.tolist(), physicsClientId=cid
+        )
+        position = [0.0, 0.0, 0.0]
+    else:  # pragma: no cover - the World type admits nothing else
+        raise TypeError(f"unknown obstacle {obstacle!r}")
+    return int(
+        pb.createMultiBody(
+            baseMass=0.0,
+            baseCollisionShapeIndex=shape,
+            basePosition=position,
+            baseOrientation=orientation,
+            physicsClientId=cid,
+        )
+    )
+
+
+@dataclass
+class RigidState:
+    """State of the RMF. Position and velocity in {w} (m, m/s); ω in {b} (rad/s)."""
+
+    position: FloatArray
+    velocity: FloatArray
+    quaternion_xyzw: FloatArray
+    rotation_world_body: FloatArray
+    angular_velocity_body: FloatArray
+
+
+class PhysicsWorld:
+    """A PyBullet DIRECT client holding the RMF and one world's obstacles.
+
+    Args:
+        vehicle: the RMF's parameters.
+        physics_hz: integration rate, Hz.
+    """
+
+    def __init__(self, vehicle: VehicleParams, physics_hz: float = 240.0) -> None:
+        import pybullet as pb
+
+        self._pb = pb
+        self.vehicle = vehicle
+        self.dt_s = 1.0 / physics_hz
+        self.client = pb.connect(pb.DIRECT)
+        pb.setGravity(0.0, 0.0, -GRAVITY_MPS2, physicsClientId=self.client)
+        pb.setTimeStep(self.dt_s, physicsClientId=self.client)
+        self.obstacle_ids: list[int] = []
+        self.world: World | None = None
+        half = [0.5 * s for s in vehicle.collision_size_m]
+        shape = pb.createCollisionShape(pb.GEOM_BOX, halfExtents=half, physicsClientId=self.client)
+        self.rmf_id = pb.createMultiBody(
+            baseMass=vehicle.mass_kg,
+            baseCollisionShapeIndex=shape,
+            basePosition=[0.0, 0.0, 1.0],
+            physicsClientId=self.client,
+        )
+        # PyBullet damps every body by default; the RMF model has no drag (SPEC §1, §2.4).
+        pb.changeDynamics(
+            self.rmf_id,
+            -1,
+            localInertiaDiagonal=list(vehicle.inertia_kgm2),
+            linearDamping=0.0,
+            angularDamping=0.0,
+            physicsClientId=self.client,
+        )
+
+    def close(self) -> None:
+        if self.client >= 0:
+            self._pb.disconnect(physicsClientId=self.client)
+            self.client = -1
+
+    # ----------------------------------------------------------------------------- obstacles
+    def set_world(self, world: World) -> None:
+        """Replace every obstacle body by those of ``world`` (the floor included)."""
+        pb, cid = self._pb, self.client
+        for body in self.obstacle_ids:
+            pb.removeBody(body, physicsClientId=cid)
+        self.obstacle_ids = create_static_bodies(pb, cid, world)
+        self.world = world
+
+    # ----------------------------------------------------------------------------- the RMF
+    def reset_rmf(self, position: FloatArray, yaw_rad: float = 0.0) -> None:
+        pb, cid = self._pb, self.client
+        quat = pb.getQuaternionFromEuler([0.0, 0.0, yaw_rad])
+        pb.resetBasePositionAndOrientation(self.rmf_id, list(map(float, position)), quat, physicsClientId=cid)
+        pb.resetBaseVelocity(self.rmf_id, [0.0, 0.0, 0.0], [0.0, 0.0, 0.0], physicsClientId=cid)
+
+    def state(self) -> RigidState:
+        pb, cid = self._pb, self.client
+        pos, quat = pb.getBasePositionAndOrientation(self.rmf_id, physicsClientId=cid)
+        vel, omega_world = pb.getBaseVelocity(self.rmf_id, physicsClientId=cid)
+        R = np.asarray(pb.getMatrixFromQuaternion(quat), dtype=np.float64).reshape(3, 3)
+        return RigidState(
+            position=np.asarray(pos, dtype=np.float64),
+            velocity=np.asarray(vel, dtype=np.float64),
+            quaternion_xyzw=np.asarray(quat, dtype=np.float64),
+            rotation_world_body=R,
+            angular_velocity_body=R.T @ np.asarray(omega_world, dtype=np.float64),
+        )
+
+    def fly(self, controller: AccelerationController, accel_cmd_world: tuple[float, float, float], steps: int) -> bool:
+        """Hold a commanded acceleration for ``steps`` physics steps with the controller in the
+        loop; True (and stop early) as soon as the RMF touches anything.
+
+        The four rotor forces are applied as their resultant — the thrust through the centre of
+        mass plus the torque — which is the same wrench on a rigid body in two calls instead of
+        five. Both are given in {w}: PyBullet's LINK_FRAME torque on a base is unreliable.
+        """
+        pb, cid, body = self._pb, self.client, self.rmf_id
+        for _ in range(steps):
+            pos, quat = pb.getBasePositionAndOrientation(body, physicsClientId=cid)
+            _, omega = pb.getBaseVelocity(body, physicsClientId=cid)
+            R = pb.getMatrixFromQuaternion(quat)
+            # ω in {b} = Rᵀ ω_w
+            w_body = (
+                R[0] * omega[0] + R[3] * omega[1] + R[6] * omega[2],
+                R[1] * omega[0] + R[4] * omega[1] + R[7] * omega[2],
+                R[2] * omega[0] + R[5] * omega[1] + R[8] * omega[2],
+            )
+            thrust_n, (tx, ty, tz) = controller.wrench(accel_cmd_world, R, w_body)
+            force = [R[2] * thrust_n, R[5] * thrust_n, R[8] * thrust_n]
+            torque = [
+                R[0] * tx + R[1] * ty + R[2] * tz,
+                R[3] * tx + R[4] * ty + R[5] * tz,
+                R[6] * tx + R[7] * ty + R[8] * tz,
+            ]
+            pb.applyExternalForce(body, -1, force, pos, pb.WORLD_FRAME, physicsClientId=cid)
+            pb.applyExternalTorque(body, -1, torque, pb.WORLD_FRAME, physicsClientId=cid)
+            pb.stepSimulation(physicsClientId=cid)
+            if pb.getContactPoints(bodyA=body, physicsClientId=cid):
+                return True
+        return False
