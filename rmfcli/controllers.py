@@ -1,0 +1,101 @@
+"""Non-learned controllers on the policy's own observation.
+
+``PotentialFieldController`` is the thesis' §6.5.1 idea made into a controller: attraction to
+the waypoint and repulsion from the N·K LiDAR distances of ``s_pc``. It is the yardstick every
+trained policy must beat, and an expert to learn from.
+
+It reads only the (30,) obstacle-avoidance observation: [p_ref − p (3), −v (3), s_pc (N·K)].
+The bins' directions are in {b}; the RMF holds its yaw at 0, so {b} and {w} differ by the small
+tilt only and the repulsion is applied in {w} as is.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import numpy.typing as npt
+
+from rmfcli.features import FeatureParams
+
+
+def bin_directions(params: FeatureParams) -> npt.NDArray[np.float64]:
+    """(N·K, 3) unit vectors through the centre of each ``s_pc`` bin, {b}, sector-major."""
+    az = (np.arange(params.sectors) + 0.5) * (2.0 * math.pi / params.sectors)
+    width = (params.elevation_max_deg - params.elevation_min_deg) / params.stacks
+    el = np.radians(params.elevation_max_deg - (np.arange(params.stacks) + 0.5) * width)
+    azg, elg = np.meshgrid(az, el, indexing="ij")
+    d = np.stack([np.cos(elg) * np.cos(azg), np.cos(elg) * np.sin(azg), np.sin(elg)], axis=-1)
+    return d.reshape(-1, 3)
+
+
+@dataclass(frozen=True)
+class PotentialFieldGains:
+    """Gains of the potential field.
+
+    Attributes:
+        position: desired speed per metre of goal error, 1/s.
+        max_speed_mps: cap on the attraction's desired speed.
+        velocity: acceleration per m/s of velocity error, 1/s.
+        influence_m: obstacles nearer than this (from the RMF's surface) repel.
+        repulsion: strength of the repulsion, m²/s.
+        body_radius_m: subtracted from each range (the RMF's half-diagonal).
+        tangential: gain of the sideways slide around an obstacle that blocks the goal.
+    """
+
+    position: float = 0.8
+    max_speed_mps: float = 1.0
+    velocity: float = 1.5
+    influence_m: float = 1.5
+    repulsion: float = 0.5
+    body_radius_m: float = 0.25
+    tangential: float = 1.0
+
+
+class PotentialFieldController:
+    """Attraction to the waypoint plus repulsion from near LiDAR bins, as a velocity field
+    tracked by a proportional acceleration law; the output is clipped to [−1, 1]³ m/s².
+    """
+
+    def __init__(
+        self, features: FeatureParams | None = None, gains: PotentialFieldGains | None = None
+    ) -> None:
+        self.features = features or FeatureParams()
+        self.gains = gains or PotentialFieldGains()
+        self._directions = bin_directions(self.features)
+
+    def reset(self) -> None:
+        """Stateless; present so every controller can be reset between episodes."""
+
+    def __call__(self, observation: npt.NDArray[np.floating]) -> npt.NDArray[np.float32]:
+        """Args:
+            observation: (6 + N·K,) obstacle-avoidance observation, or (B, 6 + N·K).
+
+        Returns:
+            (3,) or (B, 3) float32 commanded acceleration in [−1, 1], m/s², {w}.
+        """
+        obs = np.asarray(observation, dtype=np.float64)
+        batch = obs.reshape(-1, obs.shape[-1])
+        g = self.gains
+        error, velocity = batch[:, 0:3], -batch[:, 3:6]
+        dist = np.maximum(batch[:, 6 : 6 + self.features.size] - g.body_radius_m, 0.05)
+        norm = np.linalg.norm(error, axis=1, keepdims=True)
+        scale = np.minimum(g.position, g.max_speed_mps / np.maximum(norm, 1e-9))
+        v_des = error * scale
+        # Khatib's potential: (1/d − 1/d₀)/d² away from each near bin.
+        push = np.where(dist < g.influence_m, (1.0 / dist - 1.0 / g.influence_m) / dist**2, 0.0)
+        # Near the goal the repulsion fades, so goals close to an obstacle stay reachable (spawns
+        # and goals keep 0.5 m of clearance, and the goal test needs 0.25–0.45 m).
+        fade = np.clip((norm - g.body_radius_m) / g.influence_m, 0.0, 1.0)
+        v_rep = -g.repulsion * fade * (push @ self._directions)
+        # Where the repulsion opposes the attraction (an obstacle between the RMF and the goal)
+        # the field has a saddle; a tangential term, turned towards the goal's side, slides
+        # around it instead of stalling there.
+        tangent = np.stack([-v_rep[:, 1], v_rep[:, 0], np.zeros(len(v_rep))], axis=1)
+        side = np.where(np.einsum("ij,ij->i", tangent, error) < 0.0, -1.0, 1.0)[:, None]
+        rep_norm = np.linalg.norm(v_rep, axis=1, keepdims=True)
+        opposing = np.clip(-np.einsum("ij,ij->i", v_rep, error)[:, None] / np.maximum(rep_norm * norm, 1e-9), 0.0, 1.0)
+        v_des += v_rep + g.tangential * opposing * side * tangent
+        accel = np.clip(g.velocity * (v_des - velocity), -1.0, 1.0).astype(np.float32)
+        return accel.reshape(obs.shape[:-1] + (3,))
