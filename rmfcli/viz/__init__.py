@@ -1,0 +1,1 @@
+"""Recordings: one rerun logger (``rerun_log``) with a do-nothing twin."""
