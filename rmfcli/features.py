@@ -29,7 +29,7 @@ FloatArray = npt.NDArray[np.floating[Any]]
 
 # A point that lies on a bin edge (to within this fraction of a bin) belongs to the upper bin,
 # as the half-open intervals above say; without it rounding in atan2 would decide.
-_EDGE_TOLERANCE_BINS = 1e-6
+_EDGE_TOLERANCE_BINS = 1e-5
 
 
 @dataclass(frozen=True)
@@ -76,7 +76,34 @@ class FeatureParams:
         return cls(**data)
 
 
-def bin_indices(points_body: FloatArray, params: FeatureParams) -> npt.NDArray[np.intp]:
+def _bins(
+    x: FloatArray, y: FloatArray, z: FloatArray, params: FeatureParams, invalid: int
+) -> npt.NDArray[np.int32]:
+    """Bin of each point from contiguous coordinate arrays; ``invalid`` for points outside the
+    elevation band, at the origin, or not finite. Works in the arrays' own precision."""
+    dtype = x.dtype.type
+    rho = np.sqrt(x * x + y * y)
+    # Stacks count down from the top edge in equal bands of elevation (= of polar angle).
+    elevation = np.arctan2(z, rho)
+    top = math.radians(params.elevation_max_deg)
+    band_rad = math.radians(params.elevation_max_deg - params.elevation_min_deg) / params.stacks
+    band = (dtype(top) - elevation) * dtype(1.0 / band_rad)
+    band += dtype(_EDGE_TOLERANCE_BINS)
+    # The band is closed at both ends: the bottom edge itself belongs to the last stack.
+    valid = (band >= 0) & (band <= params.stacks + 2 * _EDGE_TOLERANCE_BINS) & ((rho > 0) | (z != 0))
+    stack = np.minimum(np.floor(band, out=band), params.stacks - 1)
+    phi = np.arctan2(y, x)
+    phi[phi < 0] += dtype(2.0 * math.pi)
+    phi *= dtype(params.sectors / (2.0 * math.pi))
+    phi += dtype(_EDGE_TOLERANCE_BINS)
+    sector = np.floor(phi, out=phi)
+    sector[sector >= params.sectors] = 0
+    bins = (sector * params.stacks + stack).astype(np.int32)
+    bins[~valid] = invalid
+    return bins
+
+
+def bin_indices(points_body: FloatArray, params: FeatureParams) -> npt.NDArray[np.int32]:
     """The ``s_pc`` bin of each point, −1 for points outside the elevation band or at the origin.
 
     Args:
@@ -84,34 +111,18 @@ def bin_indices(points_body: FloatArray, params: FeatureParams) -> npt.NDArray[n
         params: the feature layout.
 
     Returns:
-        (M,) int, bin = sector·K + stack, or −1.
+        (M,) int32, bin = sector·K + stack, or −1.
     """
-    p = np.asarray(points_body, dtype=np.float64)
-    x, y, z = p[:, 0], p[:, 1], p[:, 2]
-    rho = np.hypot(x, y)
-    # Polar angle from +z: 0 straight up, π straight down.
-    theta = np.arctan2(rho, z)
-    theta_min = math.radians(90.0 - params.elevation_max_deg)
-    theta_max = math.radians(90.0 - params.elevation_min_deg)
-    band = (theta - theta_min) / ((theta_max - theta_min) / params.stacks)
-    stack = np.floor(band + _EDGE_TOLERANCE_BINS).astype(np.intp)
-    # The band is closed at both ends: θ_max itself belongs to the last stack.
-    stack[(stack == params.stacks) & (band <= params.stacks + _EDGE_TOLERANCE_BINS)] = (
-        params.stacks - 1
-    )
-    phi = np.mod(np.arctan2(y, x), 2.0 * math.pi)
-    sector = np.floor(phi / (2.0 * math.pi / params.sectors) + _EDGE_TOLERANCE_BINS).astype(np.intp)
-    sector %= params.sectors
-    valid = (stack >= 0) & (stack < params.stacks) & ((rho > 0) | (z != 0))
-    return np.where(valid, sector * params.stacks + stack, -1)
+    p = np.asarray(points_body)
+    xyz = np.ascontiguousarray(p.T, dtype=np.float32 if p.dtype == np.float32 else np.float64)
+    return _bins(xyz[0], xyz[1], xyz[2], params, invalid=-1)
 
 
 def pointcloud_features(points_body: FloatArray, params: FeatureParams) -> npt.NDArray[np.float32]:
     """``s_pc`` (Eq. 6.4) from an arbitrary cloud.
 
     Args:
-        points_body: (M, 3) points, metres, body frame. NaN rows are ignored.
-        params: the feature layout.
+        points_body: (M, 3) points, metres, body frame. Rows with NaN are ignored.
 
     Returns:
         (N·K,) float32, metres, sector-major, each in (0, max_range_m].
@@ -119,14 +130,17 @@ def pointcloud_features(points_body: FloatArray, params: FeatureParams) -> npt.N
     pts = np.asarray(points_body)
     if pts.ndim != 2 or pts.shape[1] != 3:
         raise ValueError(f"points must be (M, 3), got {pts.shape}")
-    pts = pts[np.isfinite(pts).all(axis=1)]
-    out = np.full(params.size, params.max_range_m**2, dtype=np.float64)
-    if len(pts):
-        bins = bin_indices(pts, params)
-        keep = bins >= 0
-        r2 = np.einsum("ij,ij->i", pts[keep], pts[keep], dtype=np.float64)
-        np.minimum.at(out, bins[keep], r2)
-    return np.sqrt(np.minimum(out, params.max_range_m**2)).astype(np.float32)
+    # (3, M) contiguous float32: row-wise work on an (M, 3) array is several times slower.
+    x, y, z = np.ascontiguousarray(pts.T, dtype=np.float32)
+    max_r2 = np.float32(params.max_range_m**2)
+    # One extra bin collects every invalid point and is dropped at the end.
+    out = np.full(params.size + 1, max_r2, dtype=np.float32)
+    if len(x):
+        r2 = x * x + y * y + z * z
+        bins = _bins(x, y, z, params, invalid=params.size)
+        bins[~np.isfinite(r2)] = params.size
+        np.minimum.at(out, bins, r2)
+    return np.sqrt(np.minimum(out[: params.size], max_r2))
 
 
 class RangeImageFeatures:
@@ -143,7 +157,7 @@ class RangeImageFeatures:
         params: the feature layout.
         """
         self.params = params
-        bins = bin_indices(directions_body, params)
+        bins = bin_indices(directions_body, params).astype(np.intp)
         order = np.argsort(bins, kind="stable")
         sorted_bins = bins[order]
         first = np.searchsorted(sorted_bins, 0)

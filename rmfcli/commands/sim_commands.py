@@ -47,3 +47,19 @@ def demo(world: str, record_path: Path, seed: int) -> None:
         f"min clearance {result.min_clearance_m:.2f} m"
     )
     click.echo(f"wrote {record_path} — open it with: rerun {record_path}")
+
+
+@cli.command()
+@click.option("--out", "json_path", type=click.Path(dir_okay=False, path_type=Path),
+              default=Path("docs/benchmarks.json"), show_default=True)
+@click.option("--markdown", "markdown_path", type=click.Path(dir_okay=False, path_type=Path),
+              default=Path("docs/benchmarks.md"), show_default=True)
+@click.option("--quick", is_flag=True, help="Fewer repeats (for a smoke test).")
+@user_errors
+def bench(json_path: Path, markdown_path: Path, quick: bool) -> None:
+    """Measure ray casting, features, environment and data speeds; write JSON and Markdown."""
+    from rmfcli.bench import markdown, run_all, write
+
+    result = run_all(quick=quick)
+    write(result, json_path, markdown_path)
+    click.echo(markdown(result))

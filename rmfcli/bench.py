@@ -1,0 +1,214 @@
+"""``make bench``: speed of the simulator's parts, measured in one run (ratios, not absolutes).
+
+Measured on one core: Open3D casts with one thread, PyBullet's ``rayTestBatch`` with one. The
+machine is noisy, so each figure is the median of several repeats and comparisons are made
+between numbers of the same run.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import platform
+import statistics
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+THESIS_GAZEBO_STEPS_PER_S = 14.0
+
+
+def _median_time_s(fn: Callable[[], Any], repeats: int, warmup: int = 2) -> float:
+    for _ in range(warmup):
+        fn()
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t0)
+    return statistics.median(times)
+
+
+def bench_raycasting(repeats: int = 20) -> dict[str, Any]:
+    """Rays/s of both backends on the same stage-4 layout and the same sensor poses."""
+    from rmfcli.sim.lidar import Lidar
+    from rmfcli.sim.stages import STAGES, random_layout, random_spawn_goal
+
+    rng = np.random.default_rng(0)
+    world = random_layout(STAGES[4], rng)
+    poses = [random_spawn_goal(world, 6.0, rng)[0] for _ in range(8)]
+    out: dict[str, Any] = {"scene": "stage 4 layout (seed 0)", "rays_per_scan": 0, "backends": {}}
+    for backend in ("open3d", "pybullet"):
+        lidar = Lidar("os1-64", backend)
+        lidar.set_world(world)
+        out["rays_per_scan"] = lidar.profile.rays
+        directions = lidar.directions_body  # the rays of an unrotated sensor, {w} = {b}
+
+        def scan_all(lidar: Lidar = lidar) -> None:
+            for p in poses:
+                lidar.backend.cast(p, directions)
+
+        t = _median_time_s(scan_all, repeats if backend == "open3d" else max(3, repeats // 4)) / len(poses)
+        out["backends"][backend] = {"ms_per_scan": 1e3 * t, "rays_per_s": lidar.profile.rays / t}
+        lidar.close()
+    o3d, pyb = out["backends"]["open3d"], out["backends"]["pybullet"]
+    out["open3d_over_pybullet"] = o3d["rays_per_s"] / pyb["rays_per_s"]
+    return out
+
+
+def bench_features(repeats: int = 200) -> dict[str, Any]:
+    """Time per scan of ``s_pc``: the simulator's range-image path and the generic cloud path."""
+    from rmfcli.features import FeatureParams, RangeImageFeatures, pointcloud_features
+    from rmfcli.sim.lidar_profiles import get_profile
+
+    params = FeatureParams()
+    rng = np.random.default_rng(0)
+    out: dict[str, Any] = {}
+    dirs = get_profile("os1-64").directions_body()
+    ranges = rng.uniform(0.3, 20.0, len(dirs)).astype(np.float32)
+    fast = RangeImageFeatures(dirs, params)
+    out["range_image_12800_us"] = 1e6 * _median_time_s(lambda: fast(ranges), repeats)
+    for profile in ("os1-64", "puck-lite"):
+        d = get_profile(profile).directions_body()
+        pts = (d * rng.uniform(0.3, 20.0, (len(d), 1))).astype(np.float32)
+        out[f"cloud_{len(d)}_us"] = 1e6 * _median_time_s(lambda p=pts: pointcloud_features(p, params), repeats // 4)
+    return out
+
+
+def bench_env(steps: int = 600) -> dict[str, Any]:
+    """Environment steps/s, stage 4, os1-64, zero action with resets, per backend, and where
+    the time of a step goes."""
+    from rmfcli.sim.env import RmfEnv
+
+    out: dict[str, Any] = {}
+    for backend in ("open3d", "pybullet"):
+        env = RmfEnv(stage=4, lidar_backend=backend)
+        parts = {"physics": 0.0, "lidar": 0.0, "features": 0.0}
+        physics, lidar, features = env._physics, env.lidar, env._features
+
+        def timed(name: str, fn: Callable[..., Any]) -> Callable[..., Any]:
+            def wrapper(*args: Any, **kwargs: Any) -> Any:
+                t0 = time.perf_counter()
+                result = fn(*args, **kwargs)
+                parts[name] += time.perf_counter() - t0
+                return result
+
+            return wrapper
+
+        # Instance attributes shadow the methods for this benchmark only.
+        physics.fly = timed("physics", physics.fly)  # type: ignore[method-assign]
+        lidar.scan = timed("lidar", lidar.scan)  # type: ignore[method-assign]
+        env._features = timed("features", features)  # type: ignore[assignment]
+        n = steps if backend == "open3d" else max(60, steps // 10)
+        env.reset(seed=0)
+        rng = np.random.default_rng(0)
+        actions = rng.uniform(-1, 1, (n, 3)).astype(np.float32)
+        for key in parts:
+            parts[key] = 0.0
+        t0 = time.perf_counter()
+        for a in actions:
+            _, _, term, trunc, _ = env.step(a)
+            if term or trunc:
+                env.reset()
+        wall = time.perf_counter() - t0
+        env.close()
+        share = {k: v / wall for k, v in parts.items()}
+        share["rest"] = max(0.0, 1.0 - sum(share.values()))
+        out[backend] = {"steps_per_s": n / wall, "ms_per_step": 1e3 * wall / n, "share": share}
+    out["thesis_gazebo_steps_per_s"] = THESIS_GAZEBO_STEPS_PER_S
+    return out
+
+
+def run_all(quick: bool = False) -> dict[str, Any]:
+    scale = 0.25 if quick else 1.0
+    result: dict[str, Any] = {
+        "machine": {
+            "platform": platform.platform(),
+            "python": platform.python_version(),
+            "cpus": os.cpu_count(),
+        },
+        "date": time.strftime("%Y-%m-%d %H:%M:%S"),
+        "raycasting": bench_raycasting(repeats=max(4, int(20 * scale))),
+        "features": bench_features(repeats=max(20, int(200 * scale))),
+        "env": bench_env(steps=max(120, int(600 * scale))),
+    }
+    try:
+        from rmfcli.bench_data import run_data_benchmarks
+    except ImportError:
+        pass
+    else:
+        result["data"] = run_data_benchmarks()
+    return result
+
+
+def markdown(result: dict[str, Any]) -> str:
+    rc, ft, env = result["raycasting"], result["features"], result["env"]
+    o3d, pyb = rc["backends"]["open3d"], rc["backends"]["pybullet"]
+    eo, ep = env["open3d"], env["pybullet"]
+    share = eo["share"]
+    lines = [
+        "# Benchmarks",
+        "",
+        f"Measured {result['date']} on {result['machine']['platform']}, Python "
+        f"{result['machine']['python']}, {result['machine']['cpus']} CPUs (one core used: one "
+        "Embree thread, one PyBullet ray thread). Medians of repeated runs; compare the ratios, "
+        "which come from the same run — this machine is noisy.",
+        "",
+        "## Simulator",
+        "",
+        "| what | value | goal |",
+        "|---|---|---|",
+        f"| ray casting, Open3D (Embree), {rc['rays_per_scan']} rays | {o3d['ms_per_scan']:.2f} ms/scan, "
+        f"{o3d['rays_per_s'] / 1e6:.1f} M rays/s | |",
+        f"| ray casting, PyBullet `rayTestBatch`, same scene and poses | {pyb['ms_per_scan']:.1f} ms/scan, "
+        f"{pyb['rays_per_s'] / 1e6:.2f} M rays/s | |",
+        f"| Open3D / PyBullet rays/s | ×{rc['open3d_over_pybullet']:.1f} | ≥ ×20 |",
+        f"| features, simulator path (range image, 12,800 rays) | {ft['range_image_12800_us']:.0f} µs | |",
+        f"| features, any cloud, 12,800 points | {ft['cloud_12800_us']:.0f} µs | |",
+        f"| features, any cloud, 28,800 points | {ft['cloud_28800_us']:.0f} µs | |",
+        f"| env steps/s, stage 4, os1-64, Open3D | {eo['steps_per_s']:.0f} ({eo['ms_per_step']:.2f} ms/step) | ≥ 300 |",
+        f"| env steps/s, stage 4, os1-64, PyBullet rays | {ep['steps_per_s']:.0f} ({ep['ms_per_step']:.1f} ms/step) | |",
+        f"| thesis (Gazebo + ROS) | ≈ {env['thesis_gazebo_steps_per_s']:.0f} steps/s | |",
+        "",
+        "### Where a step goes (Open3D backend)",
+        "",
+        f"- LiDAR scan (12,800 rays, Embree, plus the body→world rotation of the rays): "
+        f"{100 * share['lidar']:.0f} %",
+        f"- physics: 24 PyBullet steps at 240 Hz with the controller in the loop: "
+        f"{100 * share['physics']:.0f} %",
+        f"- features (range-image min per bin): {100 * share['features']:.0f} %",
+        f"- the rest (observation, reward, info, resets and new spawns): {100 * share['rest']:.0f} %",
+        "",
+    ]
+    data = result.get("data")
+    if data:
+        lines += ["## Recorded data", ""]
+        rows = data.get("markdown_rows") if isinstance(data, dict) else None
+        if rows:
+            lines += ["| what | value | goal |", "|---|---|---|", *rows, ""]
+        else:
+            lines += ["```json", json.dumps(data, indent=2), "```", ""]
+    lines += [
+        "## How to reproduce",
+        "",
+        "```sh",
+        "make bench          # = .venv/bin/rmfcli bench --out docs/benchmarks.json --markdown docs/benchmarks.md",
+        "```",
+        "",
+        "The JSON beside this file holds every number above.",
+        "",
+    ]
+    return "\n".join(lines)
+
+
+def write(result: dict[str, Any], json_path: Path, markdown_path: Path | None) -> None:
+    for path, text in ((json_path, json.dumps(result, indent=2)), (markdown_path, markdown(result) if markdown_path else None)):
+        if path is None or text is None:
+            continue
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_name(path.name + ".part")
+        tmp.write_text(text)
+        os.replace(tmp, path)
