@@ -47,7 +47,9 @@ SEMANTICS: tuple[str, ...] = ("open3d", "pcl")
 BACKENDS: tuple[str, ...] = ("auto", "open3d", "scipy")
 
 # The faster backend on a 28,800-point puck-lite scan, k = 40 (rmfcli.bench_data).
-DEFAULT_BACKEND: Literal["open3d", "scipy"] = "scipy"
+DEFAULT_BACKEND: Literal["open3d", "scipy"] = "open3d"
+# cKDTree query threads; -1 = every core, as Open3D's TBB does by default.
+SCIPY_WORKERS = -1
 
 
 @dataclass(frozen=True)
@@ -118,13 +120,14 @@ def valid_mask(points: npt.NDArray[np.floating[Any]]) -> npt.NDArray[np.bool_]:
 
 
 def mean_neighbour_distances(
-    points: npt.NDArray[np.floating[Any]], params: SorParams
+    points: npt.NDArray[np.floating[Any]], params: SorParams, workers: int | None = None
 ) -> npt.NDArray[np.float64]:
     """(N,) m_i under ``params.semantics`` with a scipy cKDTree; needs N ≥ neighbourhood."""
     from scipy.spatial import cKDTree
 
+    workers = SCIPY_WORKERS if workers is None else workers
     pts = np.asarray(points, dtype=np.float64)
-    dist, _ = cKDTree(pts).query(pts, k=params.neighbourhood, workers=1)
+    dist, _ = cKDTree(pts).query(pts, k=params.neighbourhood, workers=workers)
     dist = np.asarray(dist).reshape(len(pts), -1)
     if params.semantics == "open3d":
         return dist.mean(axis=1)

@@ -329,9 +329,8 @@ class Ros2Copier:
 def write_ros1_bag(path: Path, messages: Iterator[tuple[str, str, int, Any]], compression: str | None = None, latched: Collection[str] = ()) -> None:
     """Write (topic, msgtype, log_ns, message object) tuples into a new ROS 1 bag (Noetic types)."""
     from rosbags.rosbag1 import Writer
-    from rosbags.typesys import Stores, get_typestore
 
-    store = get_typestore(Stores.ROS1_NOETIC)
+    store = ros1_types()
     writer = Writer(path)
     if compression == "lz4":
         writer.set_compression(Writer.CompressionFormat.LZ4)
@@ -348,8 +347,19 @@ def write_ros1_bag(path: Path, messages: Iterator[tuple[str, str, int, Any]], co
             writer.write(conn, stamp, store.serialize_ros1(msg, msgtype))
 
 
-def ros1_types() -> Any:
-    """The ROS 1 Noetic typestore, for building messages (rosbags message classes)."""
-    from rosbags.typesys import Stores, get_typestore
+_ROS1_STORE: Any = None
 
-    return get_typestore(Stores.ROS1_NOETIC)
+
+def ros1_types() -> Any:
+    """The ROS 1 Noetic typestore plus tf2_msgs/TFMessage (which rosbags' Noetic store lacks),
+    for building messages (rosbags message classes)."""
+    global _ROS1_STORE
+    if _ROS1_STORE is None:
+        from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+
+        store = get_typestore(Stores.ROS1_NOETIC)
+        store.register(
+            get_types_from_msg("geometry_msgs/TransformStamped[] transforms", "tf2_msgs/msg/TFMessage")
+        )
+        _ROS1_STORE = store
+    return _ROS1_STORE

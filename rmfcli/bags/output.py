@@ -1,0 +1,36 @@
+"""Writing outputs without ever leaving half of one behind: a temporary sibling, renamed at the end."""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import shutil
+import tempfile
+from collections.abc import Iterator
+from pathlib import Path
+
+from rmfcli.errors import BagError
+
+
+@contextlib.contextmanager
+def atomic_path(target: Path, *, directory: bool = False) -> Iterator[Path]:
+    """Yield a fresh path next to ``target``; on success it replaces ``target``, else it goes.
+
+    The yielded path does not exist yet (writers such as rosbags' refuse existing targets).
+    A ``target`` folder that exists is refused rather than deleted.
+    """
+    target = Path(target)
+    parent = target.parent if str(target.parent) else Path(".")
+    if not parent.is_dir():
+        raise BagError(f"{target}: folder {parent} does not exist")
+    if target.is_dir() and (directory or target.exists()):
+        raise BagError(f"{target} is an existing folder; remove it or choose another output")
+    holder = Path(tempfile.mkdtemp(prefix=f".{target.name}.", suffix=".part", dir=parent))
+    tmp = holder / target.name
+    try:
+        yield tmp
+        if not tmp.exists():
+            raise BagError(f"{target}: nothing was written")
+        os.replace(tmp, target)
+    finally:
+        shutil.rmtree(holder, ignore_errors=True)

@@ -1,0 +1,44 @@
+"""The bundled dataset: a SYNTHETIC room-and-pillar mine flight (see ``mine`` and datasets/README.md).
+
+It is generated on first use into a cache folder — ``datasets/cache/`` of a source checkout,
+else ``~/.cache/rmfcli/datasets`` — or wherever ``RMFCLI_DATA_DIR`` points.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Callable
+from pathlib import Path
+
+from rmfcli.dataset.mine import MineConfig, generate_mine_bag
+
+# Bump when the generator changes what it writes, so stale caches are not used.
+DATASET_VERSION = 1
+
+
+def cache_dir() -> Path:
+    """Where the generated dataset lives."""
+    env = os.environ.get("RMFCLI_DATA_DIR")
+    if env:
+        return Path(env)
+    repo_datasets = Path(__file__).resolve().parents[2] / "datasets"
+    if repo_datasets.is_dir():
+        return repo_datasets / "cache"
+    return Path.home() / ".cache" / "rmfcli" / "datasets"
+
+
+def bundled_bag(
+    seed: int = 0, *, force: bool = False, progress: Callable[[str], None] | None = None
+) -> Path:
+    """The path of the bundled mine flight, generated first if it is not in the cache."""
+    path = cache_dir() / f"mine_seed{seed}_v{DATASET_VERSION}.bag"
+    if path.exists() and not force:
+        return path
+    path.parent.mkdir(parents=True, exist_ok=True)
+    if progress is not None:
+        progress(f"generating the SYNTHETIC mine dataset into {path} (first use) …")
+    generate_mine_bag(path, MineConfig(seed=seed))
+    return path
+
+
+__all__ = ["DATASET_VERSION", "MineConfig", "bundled_bag", "cache_dir", "generate_mine_bag"]
