@@ -142,6 +142,17 @@ class Ros1BagBackend:
         self._reader.close()
 
 
+def _storage_id(folder: Path) -> str:
+    """The storage plugin a ROS 2 bag folder names in its metadata.yaml."""
+    import yaml
+
+    try:
+        meta = yaml.safe_load((folder / "metadata.yaml").read_text())
+        return str(meta["rosbag2_bagfile_information"]["storage_identifier"])
+    except (OSError, yaml.YAMLError, KeyError, TypeError) as err:
+        raise BagError(f"{folder}/metadata.yaml: not a ROS 2 bag description ({err})") from err
+
+
 class Ros2DirBackend:
     """A ROS 2 bag folder (metadata.yaml + sqlite3 or mcap storage)."""
 
@@ -157,10 +168,7 @@ class Ros2DirBackend:
             self._reader.open()
         except Exception as err:
             raise _reader_error(path, "ROS 2 bag folder", err) from err
-        storages = getattr(self._reader, "storages", [])
-        self.storage = (
-            "mcap" if any("mcap" in type(s).__name__.lower() for s in storages) else "sqlite3"
-        )
+        self.storage = _storage_id(path)
         self.format = "ros2-mcap" if self.storage == "mcap" else "ros2-sqlite3"
         self.types = TypeSystem(ros1=False)
         for c in self._reader.connections:
