@@ -2,3 +2,4 @@
 
 from rmfcli.commands import sim_commands  # noqa: F401
 from rmfcli.commands import data_commands  # noqa: F401
+from rmfcli.commands import world_commands  # noqa: F401

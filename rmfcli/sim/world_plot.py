@@ -16,7 +16,7 @@ import numpy as np
 import numpy.typing as npt
 
 from rmfcli.sim.mesh import pyramid_vertices
-from rmfcli.sim.world import Box, Cylinder, Obstacle, Pyramid, World
+from rmfcli.sim.world import Box, Cylinder, Obstacle, World
 
 if TYPE_CHECKING:
     from matplotlib.axes import Axes

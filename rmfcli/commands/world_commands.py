@@ -1,0 +1,129 @@
+"""Commands on worlds: ``worlds`` (list the bundled ones) and ``worlds show NAME|FILE``."""
+
+from __future__ import annotations
+
+from collections import Counter
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import click
+
+from rmfcli.cli import cli, user_errors
+
+if TYPE_CHECKING:
+    from rmfcli.sim.world import World
+
+
+def route_length_m(world: World) -> float:
+    """Length of the straight legs spawn → waypoint 0 → … → goal, metres."""
+    import numpy as np
+
+    pts = np.vstack([np.asarray(world.spawn, dtype=np.float64)[None], world.waypoint_array()])
+    return float(np.linalg.norm(np.diff(pts, axis=0), axis=1).sum())
+
+
+def world_summary(world: World) -> dict[str, Any]:
+    """The facts ``worlds show`` prints: counts by primitive, route, extent (metres, {w})."""
+    import numpy as np
+
+    from rmfcli.sim.clearance import world_distance
+
+    lo, hi = world.extent()
+    pts = np.vstack([np.asarray(world.spawn, dtype=np.float64)[None], world.waypoint_array()])
+    clearance = world_distance(pts, world)
+    counts = Counter(type(o).__name__.lower() for o in world.obstacles)
+    return {
+        "name": world.name,
+        "source": world.source,
+        "obstacles": dict(sorted(counts.items())),
+        "floor_m": list(world.floor_size) if world.floor_size is not None else None,
+        "spawn_m": list(world.spawn),
+        "waypoints": len(world.waypoints),
+        "route_length_m": round(route_length_m(world), 2),
+        "waypoint_z_m": [float(pts[1:, 2].min()), float(pts[1:, 2].max())],
+        "spawn_clearance_m": round(float(clearance[0]), 3),
+        "min_waypoint_clearance_m": round(float(clearance[1:].min()), 3),
+        "extent_m": {"min": [round(float(v), 3) for v in lo],
+                     "max": [round(float(v), 3) for v in hi]},
+    }
+
+
+@cli.group("worlds", invoke_without_command=True)
+@click.pass_context
+@user_errors
+def worlds_group(ctx: click.Context) -> None:
+    """List the bundled worlds (the evaluation worlds of thesis §7.2).
+
+    `rmfcli worlds show NAME|FILE` checks one world and prints its summary; any
+    `--world` option takes the same names, or the path of a YAML world file (docs/worlds.md).
+    """
+    if ctx.invoked_subcommand is not None:
+        return
+    from rich.console import Console
+    from rich.table import Table
+
+    from rmfcli.sim.world_file import bundled_worlds, load_world
+
+    table = Table(title="bundled worlds", title_justify="left")
+    for col, justify in (("name", "left"), ("primitives", "right"), ("waypoints", "right"),
+                         ("route [m]", "right"), ("floor [m]", "right")):
+        table.add_column(col, justify=justify)  # type: ignore[arg-type]
+    for name in bundled_worlds():
+        world = load_world(name)
+        floor = "—" if world.floor_size is None else "{:g} × {:g}".format(*world.floor_size)
+        table.add_row(name, str(len(world.obstacles)), str(len(world.waypoints)),
+                      f"{route_length_m(world):.1f}", floor)
+    Console().print(table)
+
+
+@worlds_group.command("show")
+@click.argument("world")
+@click.option("--plot", "plot_path", type=click.Path(dir_okay=False, path_type=Path),
+              default=None, help="Also save a top view of the world as this PNG.")
+@click.option("--json", "as_json", is_flag=True, help="Print JSON instead of a table.")
+@user_errors
+def show_cmd(world: str, plot_path: Path | None, as_json: bool) -> None:
+    """Check WORLD (a bundled name or a .yaml file) and print its summary.
+
+    A bad world file is reported as one line naming the file, the line and the reason,
+    and the command exits with status 2.
+    """
+    from rmfcli.sim.world_file import load_world
+
+    w = load_world(world)
+    summary = world_summary(w)
+    if plot_path is not None:
+        from rmfcli.sim.world_plot import plot_world
+
+        plot_world(w, plot_path)
+        summary["plot"] = str(plot_path)
+    if as_json:
+        import json
+
+        click.echo(json.dumps(summary, indent=2))
+        return
+    from rich.console import Console
+    from rich.table import Table
+
+    table = Table(title=f"world {w.name}", title_justify="left", show_header=False)
+    table.add_column("what")
+    table.add_column("value")
+    table.add_row("source", summary["source"] or "—")
+    obstacles = summary["obstacles"]
+    plural = {"box": "boxes", "cylinder": "cylinders", "pyramid": "pyramids"}
+    kinds = ", ".join(f"{n} {plural[k] if n != 1 else k}" for k, n in obstacles.items())
+    table.add_row("obstacles", f"{len(w.obstacles)} primitives" + (f" ({kinds})" if kinds else ""))
+    table.add_row("floor", "none" if w.floor_size is None
+                  else "{:g} × {:g} m at z = 0".format(*w.floor_size))
+    table.add_row("spawn", "({:g}, {:g}, {:g}) m".format(*w.spawn)
+                  + f", {summary['spawn_clearance_m']:.2f} m from the nearest solid")
+    table.add_row("waypoints", f"{summary['waypoints']}, z {summary['waypoint_z_m'][0]:g}–"
+                  f"{summary['waypoint_z_m'][1]:g} m, nearest solid "
+                  f"{summary['min_waypoint_clearance_m']:.2f} m")
+    table.add_row("route", f"{summary['route_length_m']:.1f} m (spawn → goal, straight legs)")
+    lo, hi = summary["extent_m"]["min"], summary["extent_m"]["max"]
+    table.add_row("extent", ", ".join(f"{axis} {a:.1f}…{b:.1f}" for axis, a, b
+                                      in zip("xyz", lo, hi, strict=True)) + " m")
+    if plot_path is not None:
+        table.add_row("plot", str(plot_path))
+    Console().print(table)
