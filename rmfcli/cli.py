@@ -47,7 +47,26 @@ def user_errors(func: F) -> F:
     return wrapper  # type: ignore[return-value]
 
 
-@click.group(context_settings={"help_option_names": ["-h", "--help"]})
+class OneLineErrors(click.Group):
+    """A click group whose usage errors (a bad option value, a missing argument) are one line
+    on stderr and exit code 2, like every other error of rmfcli."""
+
+    def main(self, *args: Any, **kwargs: Any) -> Any:  # type: ignore[override]
+        kwargs["standalone_mode"] = False
+        try:
+            return super().main(*args, **kwargs)
+        except click.exceptions.Exit as err:
+            sys.exit(err.exit_code)
+        except click.UsageError as err:
+            hint = f" (see `{err.ctx.command_path} --help`)" if err.ctx is not None else ""
+            fail(err.format_message().replace("\n", " ") + hint)
+        except click.ClickException as err:
+            fail(err.format_message(), code=err.exit_code)
+        except click.Abort:
+            fail("aborted", code=1)
+
+
+@click.group(cls=OneLineErrors, context_settings={"help_option_names": ["-h", "--help"]})
 @click.version_option(__version__, prog_name="rmfcli")
 def cli() -> None:
     """Train, evaluate and test a LiDAR-based collision-avoidance policy for the RMF quadcopter."""

@@ -53,6 +53,36 @@ class PotentialFieldGains:
     tangential: float = 1.0
 
 
+def attraction_velocity(
+    error_world: npt.NDArray[np.float64], gains: PotentialFieldGains
+) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
+    """Desired velocity towards the goal, (B, 3) m/s, and the goal distance (B, 1) m.
+
+    Proportional to the error up close, capped at ``max_speed_mps`` far away.
+    """
+    norm = np.linalg.norm(error_world, axis=1, keepdims=True)
+    scale = np.minimum(gains.position, gains.max_speed_mps / np.maximum(norm, 1e-9))
+    return error_world * scale, norm
+
+
+class GoalSeekingController:
+    """The attraction alone, on the first six numbers of any observation: the tracking
+    controller's expert (its observation has no LiDAR)."""
+
+    def __init__(self, gains: PotentialFieldGains | None = None) -> None:
+        self.gains = gains or PotentialFieldGains()
+
+    def reset(self) -> None:
+        """Stateless."""
+
+    def __call__(self, observation: npt.NDArray[np.floating]) -> npt.NDArray[np.float32]:
+        obs = np.asarray(observation, dtype=np.float64)
+        batch = obs.reshape(-1, obs.shape[-1])
+        v_des, _ = attraction_velocity(batch[:, 0:3], self.gains)
+        accel = np.clip(self.gains.velocity * (v_des + batch[:, 3:6]), -1.0, 1.0).astype(np.float32)
+        return accel.reshape(obs.shape[:-1] + (3,))
+
+
 class PotentialFieldController:
     """Attraction to the waypoint plus repulsion from near LiDAR bins, as a velocity field
     tracked by a proportional acceleration law; the output is clipped to [−1, 1]³ m/s².
@@ -80,9 +110,7 @@ class PotentialFieldController:
         g = self.gains
         error, velocity = batch[:, 0:3], -batch[:, 3:6]
         dist = np.maximum(batch[:, 6 : 6 + self.features.size] - g.body_radius_m, 0.05)
-        norm = np.linalg.norm(error, axis=1, keepdims=True)
-        scale = np.minimum(g.position, g.max_speed_mps / np.maximum(norm, 1e-9))
-        v_des = error * scale
+        v_des, norm = attraction_velocity(error, g)
         # Khatib's potential: (1/d − 1/d₀)/d² away from each near bin.
         push = np.where(dist < g.influence_m, (1.0 / dist - 1.0 / g.influence_m) / dist**2, 0.0)
         # Near the goal the repulsion fades, so goals close to an obstacle stay reachable (spawns

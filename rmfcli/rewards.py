@@ -40,6 +40,8 @@ class RewardParams:
         sigma_te: σ_te of Eq. 6.11 (m²: the thesis divides s_te² by 2σ_te).
         delta_track_m: radius of the path tube δ_track, metres.
         tracking_weight: 0 disables r_te (tracking session 1), 1 enables it.
+        dense_scale: factor on every per-step term (r_quad, r_obst, r_te and −aᵀRa); 1 in the
+            thesis. r_goal and r_collision are given as they apply.
     """
 
     q: tuple[float, ...] = OA_Q
@@ -53,6 +55,7 @@ class RewardParams:
     sigma_te: float = 5.0
     delta_track_m: float = 1.0
     tracking_weight: float = 0.0
+    dense_scale: float = 1.0
 
     def __post_init__(self) -> None:
         if len(self.q) != 6 or len(self.r) != 3:
@@ -120,12 +123,13 @@ def oa_reward(
     params: RewardParams,
 ) -> float:
     """The obstacle-avoidance reward r_t (Eq. 6.10); goal first, as the thesis orders it."""
+    k = params.dense_scale
     if reached:
-        return -action_cost(action, params.r) + params.r_goal
+        return -k * action_cost(action, params.r) + params.r_goal
     if collision:
-        return -action_cost(action, params.r) - params.r_collision
-    return quadratic_reward(s_odom, action, params.q, params.r) + obstacle_reward(
-        s_pc, params.sigma_stack
+        return -k * action_cost(action, params.r) - params.r_collision
+    return k * (
+        quadratic_reward(s_odom, action, params.q, params.r) + obstacle_reward(s_pc, params.sigma_stack)
     )
 
 
@@ -139,9 +143,10 @@ def tracking_reward(
     params: RewardParams,
 ) -> float:
     """The tracking reward (Eq. 6.12): Eq. 6.10 with r_te in place of r_obst."""
+    k = params.dense_scale
     if reached:
-        return -action_cost(action, params.r) + params.r_goal
+        return -k * action_cost(action, params.r) + params.r_goal
     if collision:
-        return -action_cost(action, params.r) - params.r_collision
+        return -k * action_cost(action, params.r) - params.r_collision
     r_te = tracking_term(s_te, params) if params.tracking_weight else 0.0
-    return quadratic_reward(s_odom, action, params.q, params.r) + params.tracking_weight * r_te
+    return k * (quadratic_reward(s_odom, action, params.q, params.r) + params.tracking_weight * r_te)

@@ -73,3 +73,13 @@ def test_tracking_reward_eq_6_12_and_session_1_without_r_te() -> None:
     assert tracking_reward(s_odom, np.array([2.0]), A, reached=False, collision=False, params=s1) == pytest.approx(base)
     assert tracking_reward(s_odom, np.array([2.0]), A, reached=True, collision=False, params=s2) == pytest.approx(10 - 0.001 - 0.001 - 0.0009 * 0.25)
     assert tracking_reward(s_odom, np.array([2.0]), A, reached=False, collision=True, params=s2) < -10
+
+
+def test_dense_scale_rescales_the_per_step_terms_only() -> None:
+    p = RewardParams(r_goal=10.0, r_collision=100.0, dense_scale=0.1)
+    s_odom = np.array([1.0, 0, 0, 0, 0, 0])
+    base = RewardParams()
+    assert oa_reward(s_odom, FAR, A, reached=False, collision=False, params=p) == pytest.approx(
+        0.1 * oa_reward(s_odom, FAR, A, reached=False, collision=False, params=base)
+    )
+    assert oa_reward(s_odom, FAR, A, reached=False, collision=True, params=p) == pytest.approx(-100 - 0.1 * ACTION_COST)

@@ -28,6 +28,7 @@ from rmfcli.sim.lidar import BACKENDS, Lidar, LidarNoise
 from rmfcli.sim.lidar_profiles import get_profile
 from rmfcli.sim.physics import PhysicsWorld
 from rmfcli.sim.stages import (
+    FLOOR_SIZE_M,
     LOW_GOAL_FRACTION,
     STAGES,
     TRACKING_DELTA_MAX_M,
@@ -48,6 +49,9 @@ WORLD_GOAL_SPEED_MPS = 0.3
 # A world flight may take this many seconds per metre of waypoint path (at least the minimum).
 WORLD_TIME_PER_M_S = 3.0
 WORLD_MIN_TIME_S = 60.0
+# Training episodes end when the RMF leaves the arena by this much, or climbs above this.
+OUT_OF_BOUNDS_MARGIN_M = 1.0
+MAX_TRAINING_Z_M = 8.0
 
 
 @dataclass(frozen=True)
@@ -263,6 +267,9 @@ class RmfEnv(gym.Env[npt.NDArray[np.float32], npt.NDArray[np.float32]]):
         state = physics.state()
         if self.world is not None and self.world.floor_size is not None and state.position[2] < 0.0:
             collision = True
+        # A training episode that leaves the arena can only drift further; it ends as a failure
+        # with the collision penalty, so returns stay bounded.
+        out_of_bounds = self._fixed_world is None and not collision and self._out_of_bounds(state.position)
         self._scan(state.position, state.rotation_world_body)
         self._elapsed_steps += 1
         self._steps_since_shuffle += 1
@@ -280,20 +287,28 @@ class RmfEnv(gym.Env[npt.NDArray[np.float32], npt.NDArray[np.float32]]):
         s_odom = odometry_features(self.goal, state.position, state.velocity)
         if self.config.task == "oa":
             reward = oa_reward(
-                s_odom, self._s_pc, a, reached=reached, collision=collision, params=self.reward_params
+                s_odom, self._s_pc, a, reached=reached, collision=collision or out_of_bounds,
+                params=self.reward_params,
             )
         else:
             s_te = tracking_error(state.position, self._previous_waypoint, self.goal)
             reward = tracking_reward(
-                s_odom, np.array([s_te]), a, reached=reached, collision=collision, params=self.reward_params
+                s_odom, np.array([s_te]), a, reached=reached, collision=collision or out_of_bounds,
+                params=self.reward_params,
             )
         if self._fixed_world is not None and not is_last and near and not collision:
             self._previous_waypoint = self.goal.copy()
             self._waypoint_index += 1
-        terminated = collision or reached
+        terminated = collision or reached or out_of_bounds
         truncated = not terminated and self._elapsed_steps >= self._max_steps
         obs = self._observation(state.position, state.velocity)
-        return obs, float(reward), terminated, truncated, self._info(state, collision, reached)
+        info = self._info(state, collision, reached)
+        info["out_of_bounds"] = out_of_bounds
+        return obs, float(reward), terminated, truncated, info
+
+    def _out_of_bounds(self, position: npt.NDArray[np.float64]) -> bool:
+        half = 0.5 * FLOOR_SIZE_M + OUT_OF_BOUNDS_MARGIN_M
+        return bool(abs(position[0]) > half or abs(position[1]) > half or position[2] > MAX_TRAINING_Z_M)
 
     def close(self) -> None:
         self._physics.close()

@@ -1,0 +1,1 @@
+"""Learning: configuration, model factory, callbacks, policy files, training runs."""

@@ -1,0 +1,222 @@
+"""Training configuration: typed, frozen sections, two presets, YAML in and out.
+
+``thesis`` reproduces the thesis exactly (Tables 7.1/7.2/7.4/7.5, Eq. 7.1/7.2: DDPG, 2 × 64
+ReLU, tanh, Adam, lr 1e-5, batch 32, γ 0.99, τ 0.001, N(0, 0.1²) noise, epochs of 2,000 steps).
+``default`` keeps the thesis' observation, action and reward *structure* and learns from the
+potential-field expert (docs/training.md says why and what was measured).
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field, fields, replace
+from typing import Any, Literal
+
+import yaml
+
+from rmfcli.errors import ConfigError
+
+Preset = Literal["default", "thesis"]
+Controller = Literal["oa", "tracking"]
+EPOCH_STEPS = 2000
+
+
+@dataclass(frozen=True)
+class AlgoConfig:
+    """The learner (stable-baselines3).
+
+    Attributes:
+        name: ``ddpg`` (the thesis) or ``td3`` (with an optional expert term, below).
+        learning_rate: Adam step size of actor and critic.
+        batch_size / gamma / tau: the usual.
+        buffer_size: replay transitions kept.
+        learning_starts: transitions collected before the first update.
+        action_noise_std: σ of the Gaussian exploration noise.
+        net_arch: hidden layers of actor and critic (ReLU; the actor ends in tanh).
+        n_steps: multi-step returns.
+        policy_delay / target_policy_noise: TD3's; DDPG uses 1 and 0.
+        expert_weight: weight of the expert term ‖π(s) − π_E(s)‖² in the actor loss; 0 = none.
+        q_weight: α of TD3+BC: the Q term is scaled by α / mean|Q|.
+    """
+
+    name: Literal["ddpg", "td3"] = "td3"
+    learning_rate: float = 1e-3
+    batch_size: int = 256
+    gamma: float = 0.98
+    tau: float = 0.005
+    buffer_size: int = 300_000
+    learning_starts: int = 1000
+    action_noise_std: float = 0.1
+    net_arch: tuple[int, ...] = (64, 64)
+    n_steps: int = 1
+    policy_delay: int = 2
+    target_policy_noise: float = 0.2
+    expert_weight: float = 1.0
+    q_weight: float = 0.25
+
+
+@dataclass(frozen=True)
+class ExpertConfig:
+    """Demonstrations from the non-learned expert, before reinforcement learning.
+
+    Attributes:
+        demo_steps: expert transitions collected per stage (into the replay buffer); 0 = none.
+        demo_noise_std: σ of noise added to the expert's actions while collecting, so that the
+            demonstrations also show how to recover.
+        bc_epochs: epochs of supervised behaviour cloning of the actor on them.
+        critic_warmup_updates: learner updates on the demonstrations before flying.
+    """
+
+    demo_steps: int = 10_000
+    demo_noise_std: float = 0.3
+    bc_epochs: int = 30
+    critic_warmup_updates: int = 2000
+
+
+@dataclass(frozen=True)
+class RewardScale:
+    """Rescaling of the thesis' reward terms (Eq. 6.8–6.10), structure unchanged.
+
+    Attributes:
+        dense: factor on r_quad + r_obst (and r_te).
+        goal: factor on r_goal.
+        collision: factor on r_collision.
+    """
+
+    dense: float = 0.1
+    goal: float = 1.0
+    collision: float = 10.0
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """A whole training run.
+
+    Attributes:
+        preset: ``default`` or ``thesis``.
+        controller: ``oa`` (obstacle avoidance) or ``tracking``.
+        stages: the stages (or tracking sessions) to run, in order.
+        steps: reinforcement-learning steps per stage; None = the stage's thesis epochs × 2,000.
+        seed: seeds the environments, the learner and the evaluation.
+        num_envs: environments stepped in parallel (subprocesses when > 1).
+        eval_episodes: deterministic evaluation episodes after each stage.
+        checkpoint_steps: a resumable checkpoint every this many steps.
+        keep_buffer: carry the replay buffer from one stage to the next (§5.3.1).
+        lidar_profile: simulated sensor during training.
+        algo / expert / reward_scale: see their sections.
+    """
+
+    preset: Preset = "default"
+    controller: Controller = "oa"
+    stages: tuple[int, ...] = (1,)
+    steps: int | None = None
+    seed: int = 0
+    num_envs: int = 1
+    eval_episodes: int = 100
+    checkpoint_steps: int = 10_000
+    keep_buffer: bool = True
+    lidar_profile: str = "os1-64"
+    steps_per_stage: dict[int, int] = field(default_factory=dict)
+    algo: AlgoConfig = field(default_factory=AlgoConfig)
+    expert: ExpertConfig = field(default_factory=ExpertConfig)
+    reward_scale: RewardScale = field(default_factory=RewardScale)
+
+    def __post_init__(self) -> None:
+        valid = (1, 2, 3, 4) if self.controller == "oa" else (1, 2)
+        word = "stage" if self.controller == "oa" else "session"
+        for s in self.stages:
+            if s not in valid:
+                raise ConfigError(
+                    f"unknown {word} {s!r} for the {self.controller} controller; "
+                    f"{word}s are {', '.join(map(str, valid))}"
+                )
+        if self.steps is not None and self.steps <= 0:
+            raise ConfigError(f"--steps must be a positive number of steps, got {self.steps}")
+        if self.num_envs < 1:
+            raise ConfigError(f"--num-envs must be ≥ 1, got {self.num_envs}")
+        if self.eval_episodes < 0:
+            raise ConfigError(f"eval episodes must be ≥ 0, got {self.eval_episodes}")
+        if self.checkpoint_steps <= 0:
+            raise ConfigError("checkpoint_steps must be > 0")
+
+    def stage_steps(self, stage: int) -> int:
+        """RL steps of ``stage``: --steps, else the preset's per-stage budget."""
+        if self.steps is not None:
+            return self.steps
+        if stage in self.steps_per_stage:
+            return self.steps_per_stage[stage]
+        from rmfcli.sim.stages import STAGES, TRACKING_SESSIONS
+
+        epochs = STAGES[stage].epochs if self.controller == "oa" else TRACKING_SESSIONS[stage][0]
+        return epochs * EPOCH_STEPS
+
+    def to_dict(self) -> dict[str, Any]:
+        d = asdict(self)
+        d["stages"] = list(self.stages)
+        d["algo"]["net_arch"] = list(self.algo.net_arch)
+        return d
+
+    def to_yaml(self) -> str:
+        return yaml.safe_dump(self.to_dict(), sort_keys=False)
+
+
+def _build(cls: type, data: dict[str, Any], where: str) -> Any:
+    known = {f.name for f in fields(cls)}
+    unknown = set(data) - known
+    if unknown:
+        raise ConfigError(f"unknown key(s) {', '.join(sorted(unknown))} in {where}; known: {', '.join(sorted(known))}")
+    return cls(**data)
+
+
+def config_from_dict(data: dict[str, Any]) -> TrainConfig:
+    """The inverse of ``TrainConfig.to_dict``; unknown keys (nested too) are refused."""
+    data = dict(data)
+    sections = {"algo": AlgoConfig, "expert": ExpertConfig, "reward_scale": RewardScale}
+    for key, cls in sections.items():
+        if key in data:
+            section = dict(data[key] or {})
+            if "net_arch" in section:
+                section["net_arch"] = tuple(section["net_arch"])
+            data[key] = _build(cls, section, f"config section {key!r}")
+    if "stages" in data:
+        data["stages"] = tuple(data["stages"])
+    if "steps_per_stage" in data:
+        data["steps_per_stage"] = {int(k): int(v) for k, v in (data["steps_per_stage"] or {}).items()}
+    return _build(TrainConfig, data, "the config")  # type: ignore[no-any-return]
+
+
+def preset_config(preset: str, controller: Controller, stages: tuple[int, ...], **overrides: Any) -> TrainConfig:
+    """The resolved configuration of ``preset`` for ``controller`` and ``stages``."""
+    if preset == "thesis":
+        base = TrainConfig(
+            preset="thesis",
+            controller=controller,
+            stages=stages,
+            algo=AlgoConfig(
+                name="ddpg",
+                learning_rate=1e-5,
+                batch_size=32,
+                gamma=0.99,
+                tau=0.001,
+                buffer_size=1_000_000,
+                learning_starts=100,
+                action_noise_std=0.1,
+                net_arch=(64, 64),
+                n_steps=1,
+                policy_delay=1,
+                target_policy_noise=0.0,
+                expert_weight=0.0,
+                q_weight=0.0,
+            ),
+            expert=ExpertConfig(demo_steps=0, bc_epochs=0, critic_warmup_updates=0),
+            reward_scale=RewardScale(dense=1.0, goal=1.0, collision=1.0),
+            keep_buffer=False,
+        )
+    elif preset == "default":
+        budget = {1: 20_000, 2: 30_000, 3: 30_000, 4: 30_000} if controller == "oa" else {1: 20_000, 2: 20_000}
+        base = TrainConfig(preset="default", controller=controller, stages=stages, steps_per_stage=budget)
+    else:
+        raise ConfigError(f"unknown preset {preset!r}; presets are default, thesis")
+    try:
+        return replace(base, **{k: v for k, v in overrides.items() if v is not None})
+    except TypeError as err:
+        raise ConfigError(str(err)) from None
