@@ -84,7 +84,9 @@ class SorParams:
         if not (math.isfinite(self.std_ratio) and self.std_ratio >= 0):
             raise ConfigError(f"--sor-n must be a number ≥ 0, got {self.std_ratio}")
         if self.backend not in BACKENDS:
-            raise ConfigError(f"SOR backend must be one of {', '.join(BACKENDS)}, got {self.backend!r}")
+            raise ConfigError(
+                f"SOR backend must be one of {', '.join(BACKENDS)}, got {self.backend!r}"
+            )
 
     @property
     def neighbourhood(self) -> int:
@@ -116,7 +118,7 @@ class SorResult(NamedTuple):
 def valid_mask(points: npt.NDArray[np.floating[Any]]) -> npt.NDArray[np.bool_]:
     """(M,) True for points that are returns: finite and not (0, 0, 0)."""
     p = np.asarray(points)
-    return np.isfinite(p).all(axis=1) & p.any(axis=1)
+    return np.asarray(np.isfinite(p).all(axis=1) & p.any(axis=1))
 
 
 def mean_neighbour_distances(
@@ -127,8 +129,12 @@ def mean_neighbour_distances(
 
     workers = SCIPY_WORKERS if workers is None else workers
     pts = np.asarray(points, dtype=np.float64)
-    dist, _ = cKDTree(pts).query(pts, k=params.neighbourhood, workers=workers)
-    dist = np.asarray(dist).reshape(len(pts), -1)
+    tree = cKDTree(pts, balanced_tree=False, compact_nodes=False)
+    # Querying in the tree's own order keeps consecutive queries in the same leaves (cache).
+    order = tree.indices
+    dist_sorted, _ = tree.query(pts[order], k=params.neighbourhood, workers=workers)
+    dist = np.empty_like(np.asarray(dist_sorted).reshape(len(pts), -1))
+    dist[order] = np.asarray(dist_sorted).reshape(len(pts), -1)
     if params.semantics == "open3d":
         return dist.mean(axis=1)
     # The nearest of the k + 1 is the point itself (or an exact duplicate: the same distance 0).
@@ -147,11 +153,11 @@ def threshold_and_keep(
         sq = float(np.sum((m[pos] - mu) ** 2))
         sigma = math.sqrt(sq / (v - 1)) if v > 1 else math.nan
         thr = mu + std_ratio * sigma
-        return thr, (m > 0) & (m < thr)
+        return thr, np.asarray((m > 0) & (m < thr))
     mu = float(m.mean())
     sigma = float(m.std(ddof=1)) if v > 1 else math.nan
     thr = mu + std_ratio * sigma
-    return thr, m <= thr
+    return thr, np.asarray(m <= thr)
 
 
 def _open3d_keep(points: npt.NDArray[np.float64], params: SorParams) -> npt.NDArray[np.bool_]:

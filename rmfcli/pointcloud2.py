@@ -13,6 +13,7 @@ and its ``data`` bytes.
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
 from typing import Any, NamedTuple
 
 import numpy as np
@@ -35,7 +36,8 @@ DATATYPES: dict[int, str] = {
 _DATATYPE_OF_KIND = {np.dtype(v).str[1:]: k for k, v in DATATYPES.items()}
 
 
-class PointField(NamedTuple):
+@dataclass(frozen=True)
+class PointField:
     """One field of a point record, as sensor_msgs/PointField."""
 
     name: str
@@ -61,14 +63,14 @@ class DecodedCloud(NamedTuple):
     Attributes:
         points: (N, 3) float32, metres, in the cloud's frame.
         fields: every other field, each (N,) or (N, count), its own dtype in native byte order.
-        index: (N,) int64, each point's record index in the full cloud (row-major), so that the
-            original records can be re-emitted (``select_records``).
+        record_index: (N,) int64, each point's record index in the full cloud (row-major), so
+            that the original records can be re-emitted (``select_records``).
         total: number of records in the cloud, valid or not.
     """
 
     points: npt.NDArray[np.float32]
     fields: dict[str, npt.NDArray[Any]]
-    index: npt.NDArray[np.int64]
+    record_index: npt.NDArray[np.int64]
     total: int
 
 
@@ -101,7 +103,9 @@ def _record_dtype(layout: CloudLayout) -> np.dtype[Any]:
     )
 
 
-def _records(layout: CloudLayout, data: bytes | memoryview | npt.NDArray[np.uint8]) -> npt.NDArray[Any]:
+def _records(
+    layout: CloudLayout, data: bytes | memoryview | npt.NDArray[np.uint8]
+) -> npt.NDArray[Any]:
     """(height·width,) structured view (or copy, where rows are padded) of the records."""
     dtype = _record_dtype(layout)
     h, w, step, row = layout.height, layout.width, layout.point_step, layout.row_step
@@ -109,7 +113,9 @@ def _records(layout: CloudLayout, data: bytes | memoryview | npt.NDArray[np.uint
     if h * w == 0:
         return np.empty(0, dtype=dtype)
     if row < w * step:
-        raise BagError(f"PointCloud2 row_step {row} is shorter than width × point_step = {w * step}")
+        raise BagError(
+            f"PointCloud2 row_step {row} is shorter than width × point_step = {w * step}"
+        )
     need = (h - 1) * row + w * step
     if buf.size < need:
         raise BagError(
@@ -146,18 +152,39 @@ def decode(
     if missing:
         raise BagError(
             f"PointCloud2 has no {'/'.join(missing)} field (it has: "
-            f"{', '.join(f.name for f in layout.fields) or 'none'}); it is not a point cloud in metres"
+            f"{', '.join(f.name for f in layout.fields) or 'none'}); "
+            "it is not a point cloud in metres"
         )
     rec = _records(layout, data)
     total = rec.shape[0]
     x, y, z = rec["x"], rec["y"], rec["z"]
     if x.ndim != 1:
         raise BagError("PointCloud2 x/y/z fields must have count 1")
-    xyz = np.empty((total, 3), dtype=np.float32)
-    xyz[:, 0] = x
-    xyz[:, 1] = y
-    xyz[:, 2] = z
-    valid = np.isfinite(xyz).all(axis=1) & xyz.any(axis=1)
+    off = {f.name: f for f in layout.fields}
+    fx, fy, fz = off["x"], off["y"], off["z"]
+    if (
+        fx.datatype == fy.datatype == fz.datatype == FLOAT32
+        and fy.offset == fx.offset + 4
+        and fz.offset == fx.offset + 8
+        and not layout.is_bigendian
+        and rec.flags.c_contiguous
+    ):
+        # Fast path (nearly every driver): one strided copy of the three floats.
+        xyz = np.ndarray(
+            (total, 3),
+            dtype="<f4",
+            buffer=rec.view(np.uint8).reshape(-1),
+            offset=fx.offset,
+            strides=(layout.point_step, 4),
+        ).copy()
+    else:
+        xyz = np.empty((total, 3), dtype=np.float32)
+        xyz[:, 0] = x
+        xyz[:, 1] = y
+        xyz[:, 2] = z
+    # A sum is finite only when every coordinate is; the bit test sees -0.0 as 0.
+    valid = np.isfinite(xyz.sum(axis=1, dtype=np.float64))
+    valid &= np.bitwise_or.reduce(xyz.view(np.uint32) & np.uint32(0x7FFFFFFF), axis=1) != 0
     index = np.flatnonzero(valid).astype(np.int64)
     all_valid = index.size == total
     points = xyz if all_valid else xyz[index]
@@ -173,7 +200,9 @@ def decode(
 
 
 def select_records(
-    layout: CloudLayout, data: bytes | memoryview | npt.NDArray[np.uint8], index: npt.NDArray[np.integer]
+    layout: CloudLayout,
+    data: bytes | memoryview | npt.NDArray[np.uint8],
+    index: npt.NDArray[np.integer],
 ) -> tuple[CloudLayout, bytes]:
     """The records ``index`` of a cloud, unchanged, as a new unorganised cloud.
 
@@ -182,8 +211,10 @@ def select_records(
     """
     step = layout.point_step
     raw = np.dtype((np.void, step))
-    rec = _records(layout._replace(fields=()), data).view(raw) if layout.height * layout.width else (
-        np.empty(0, dtype=raw)
+    rec = (
+        _records(layout._replace(fields=()), data).view(raw)
+        if layout.height * layout.width
+        else (np.empty(0, dtype=raw))
     )
     out = rec[np.asarray(index, dtype=np.int64)]
     n = int(out.shape[0])

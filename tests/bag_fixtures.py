@@ -60,16 +60,20 @@ def flight_messages(ros2: bool) -> list[tuple[str, str, int, Any]]:
         return T["geometry_msgs/msg/Vector3"](x=float(v[0]), y=float(v[1]), z=float(v[2]))
 
     def quat(q: Any) -> Any:
-        return T["geometry_msgs/msg/Quaternion"](x=float(q[0]), y=float(q[1]), z=float(q[2]), w=float(q[3]))
+        return T["geometry_msgs/msg/Quaternion"](
+            x=float(q[0]), y=float(q[1]), z=float(q[2]), w=float(q[3])
+        )
 
     def pose(p: Any, q: Any) -> Any:
         return T["geometry_msgs/msg/Pose"](
-            position=T["geometry_msgs/msg/Point"](x=float(p[0]), y=float(p[1]), z=float(p[2])), orientation=quat(q)
+            position=T["geometry_msgs/msg/Point"](x=float(p[0]), y=float(p[1]), z=float(p[2])),
+            orientation=quat(q),
         )
 
     def tf(ns: int, parent: str, child: str, p: Any, q: Any) -> Any:
         ts = T["geometry_msgs/msg/TransformStamped"](
-            header=header(ns, parent), child_frame_id=child,
+            header=header(ns, parent),
+            child_frame_id=child,
             transform=T["geometry_msgs/msg/Transform"](translation=vec(p), rotation=quat(q)),
         )
         return T["tf2_msgs/msg/TFMessage"](transforms=[ts])
@@ -83,29 +87,54 @@ def flight_messages(ros2: bool) -> list[tuple[str, str, int, Any]]:
         out.append(("/tf", "tf2_msgs/msg/TFMessage", ns, tf(ns, "world", "base", p, q)))
         cov = np.zeros(36)
         odom = T["nav_msgs/msg/Odometry"](
-            header=header(ns, "world"), child_frame_id="base",
+            header=header(ns, "world"),
+            child_frame_id="base",
             pose=T["geometry_msgs/msg/PoseWithCovariance"](pose=pose(p, q), covariance=cov),
             twist=T["geometry_msgs/msg/TwistWithCovariance"](
-                twist=T["geometry_msgs/msg/Twist"](linear=vec((1, 0, 0)), angular=vec((0, 0, YAW_RATE))), covariance=cov
+                twist=T["geometry_msgs/msg/Twist"](
+                    linear=vec((1, 0, 0)), angular=vec((0, 0, YAW_RATE))
+                ),
+                covariance=cov,
             ),
         )
         out.append(("/odom", "nav_msgs/msg/Odometry", ns + 1, odom))
     path = T["nav_msgs/msg/Path"](
         header=header(T0, "world"),
-        poses=[T["geometry_msgs/msg/PoseStamped"](header=header(T0, "world"), pose=pose((x, 0, 1), (0, 0, 0, 1))) for x in range(4)],
+        poses=[
+            T["geometry_msgs/msg/PoseStamped"](
+                header=header(T0, "world"), pose=pose((x, 0, 1), (0, 0, 0, 1))
+            )
+            for x in range(4)
+        ],
     )
     out.append(("/plan", "nav_msgs/msg/Path", T0 + 5, path))
     for i in range(3):
         ns = T0 + 250_000_000 + i * 1_000_000_000  # between tf samples: interpolation needed
         pts = cloud_points(i)
         layout, data = encode(
-            pts, {"intensity": np.arange(len(pts), dtype=np.float32), "ring": (np.arange(len(pts)) % 16).astype(np.uint16)},
+            pts,
+            {
+                "intensity": np.arange(len(pts), dtype=np.float32),
+                "ring": (np.arange(len(pts)) % 16).astype(np.uint16),
+            },
             point_step=20,
         )
-        fields = [T["sensor_msgs/msg/PointField"](name=f.name, offset=f.offset, datatype=f.datatype, count=f.count) for f in layout.fields]
+        fields = [
+            T["sensor_msgs/msg/PointField"](
+                name=f.name, offset=f.offset, datatype=f.datatype, count=f.count
+            )
+            for f in layout.fields
+        ]
         msg = T["sensor_msgs/msg/PointCloud2"](
-            header=header(ns, "lidar"), height=1, width=layout.width, fields=fields, is_bigendian=False,
-            point_step=layout.point_step, row_step=layout.row_step, data=np.frombuffer(data, np.uint8), is_dense=False,
+            header=header(ns, "lidar"),
+            height=1,
+            width=layout.width,
+            fields=fields,
+            is_bigendian=False,
+            point_step=layout.point_step,
+            row_step=layout.row_step,
+            data=np.frombuffer(data, np.uint8),
+            is_dense=False,
         )
         out.append(("/points", "sensor_msgs/msg/PointCloud2", ns + 3_000_000, msg))
     out.sort(key=lambda m: m[2])
@@ -115,7 +144,9 @@ def flight_messages(ros2: bool) -> list[tuple[str, str, int, Any]]:
 def write_ros1(path: Path, compression: str | None = None) -> Path:
     from rmfcli.bags._rosbags import write_ros1_bag
 
-    write_ros1_bag(path, iter(flight_messages(False)), compression=compression, latched=("/tf_static",))
+    write_ros1_bag(
+        path, iter(flight_messages(False)), compression=compression, latched=("/tf_static",)
+    )
     return path
 
 

@@ -5,17 +5,23 @@ from __future__ import annotations
 import math
 from pathlib import Path
 
+import bag_fixtures as fx
 import numpy as np
 import pytest
 
 from rmfcli.bags import open_bag, stitch_paths
 from rmfcli.errors import BagError
 from rmfcli.geometry import make_transform, quaternion_to_matrix, transform_points
-import bag_fixtures as fx
 
 FORMATS = {
-    "ros1": "ros1-bag", "ros1-bz2": "ros1-bag", "ros1-lz4": "ros1-bag", "ros2-sqlite3": "ros2-sqlite3",
-    "ros2-db3": "ros2-sqlite3", "ros2-mcap-folder": "ros2-mcap", "ros2-mcap": "ros2-mcap", "ros1-mcap": "ros1-mcap",
+    "ros1": "ros1-bag",
+    "ros1-bz2": "ros1-bag",
+    "ros1-lz4": "ros1-bag",
+    "ros2-sqlite3": "ros2-sqlite3",
+    "ros2-db3": "ros2-sqlite3",
+    "ros2-mcap-folder": "ros2-mcap",
+    "ros2-mcap": "ros2-mcap",
+    "ros1-mcap": "ros1-mcap",
 }
 
 
@@ -28,8 +34,14 @@ def bags(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
 def test_every_format_reads_back_the_same_flight(bags: dict[str, Path], name: str) -> None:
     with open_bag(bags[name]) as bag:
         assert bag.format == FORMATS[name]
-        assert {t: bag.topics[t].count for t in ("/points", "/tf", "/tf_static", "/odom", "/plan")} == {
-            "/points": 3, "/tf": 31, "/tf_static": 1, "/odom": 31, "/plan": 1,
+        assert {
+            t: bag.topics[t].count for t in ("/points", "/tf", "/tf_static", "/odom", "/plan")
+        } == {
+            "/points": 3,
+            "/tf": 31,
+            "/tf_static": 1,
+            "/odom": 31,
+            "/plan": 1,
         }
         assert bag.topics["/points"].msgtype == "sensor_msgs/msg/PointCloud2"
         clouds = list(bag.clouds())
@@ -37,8 +49,12 @@ def test_every_format_reads_back_the_same_flight(bags: dict[str, Path], name: st
         for i, c in enumerate(clouds):
             want = fx.cloud_points(i)[2:]  # the NaN and the (0, 0, 0) rows are dropped
             np.testing.assert_array_equal(c.points, want)
-            np.testing.assert_array_equal(c.fields["intensity"], np.arange(2, len(want) + 2, dtype=np.float32))
-            np.testing.assert_array_equal(c.fields["ring"], (np.arange(2, len(want) + 2) % 16).astype(np.uint16))
+            np.testing.assert_array_equal(
+                c.fields["intensity"], np.arange(2, len(want) + 2, dtype=np.float32)
+            )
+            np.testing.assert_array_equal(
+                c.fields["ring"], (np.arange(2, len(want) + 2) % 16).astype(np.uint16)
+            )
             assert c.frame_id == "lidar"
             assert c.layout.point_step == 20
         # tf: base is the body frame (static mount), world the root; poses interpolated.
@@ -46,13 +62,17 @@ def test_every_format_reads_back_the_same_flight(bags: dict[str, Path], name: st
         sp = bag.sensor_poses("lidar", stamps)
         assert (sp.body_frame, sp.world_frame) == ("base", "world")
         assert sp.source.startswith("tf")
-        np.testing.assert_allclose(sp.T_body_sensor, make_transform(fx.MOUNT_Q, fx.MOUNT_XYZ), atol=1e-12)
+        np.testing.assert_allclose(
+            sp.T_body_sensor, make_transform(fx.MOUNT_Q, fx.MOUNT_XYZ), atol=1e-12
+        )
         for k, ns in enumerate(stamps):
             t = (ns - fx.T0) / 1e9
             p, q = fx.base_pose(t)
             np.testing.assert_allclose(sp.positions[k], p, atol=1e-9)
             # The yaw grows linearly, so slerp between samples is exact.
-            np.testing.assert_allclose(quaternion_to_matrix(sp.quaternions[k]), quaternion_to_matrix(q), atol=1e-9)
+            np.testing.assert_allclose(
+                quaternion_to_matrix(sp.quaternions[k]), quaternion_to_matrix(q), atol=1e-9
+            )
         # The same poses from the odometry topic.
         so = bag.sensor_poses("lidar", stamps, pose_topic="/odom")
         assert so.body_frame == "base" and so.world_frame == "world" and so.source == "/odom"
@@ -77,7 +97,13 @@ def test_tf_tree_lookup_static_and_moving(bags: dict[str, Path]) -> None:
         # A point 1 m ahead of the lidar (its +x is the base's +y after the 90° mount).
         pw = transform_points(T[0], np.array([[1.0, 0.0, 0.0]]))[0]
         yaw = fx.YAW_RATE * 1.23 + math.pi / 2
-        np.testing.assert_allclose(pw, p + np.asarray(quaternion_to_matrix(q)) @ fx.MOUNT_XYZ + [math.cos(yaw), math.sin(yaw), 0], atol=1e-9)
+        np.testing.assert_allclose(
+            pw,
+            p
+            + np.asarray(quaternion_to_matrix(q)) @ fx.MOUNT_XYZ
+            + [math.cos(yaw), math.sin(yaw), 0],
+            atol=1e-9,
+        )
         # The inverse direction, and a lookup far outside the samples is invalid.
         Ti, _ = tree.lookup("lidar", "world", [ns])
         np.testing.assert_allclose(Ti[0] @ T[0], np.eye(4), atol=1e-9)
@@ -92,9 +118,14 @@ def test_override_topics_and_candidates(bags: dict[str, Path]) -> None:
         assert bag.cloud_topic("/points") == "/points"
         with pytest.raises(BagError, match=r"no topic '/nope'.*PointCloud2 topics.*/points"):
             bag.cloud_topic("/nope")
-        with pytest.raises(BagError, match=r"/tf is tf2_msgs/msg/TFMessage, not sensor_msgs/msg/PointCloud2.*/points"):
+        with pytest.raises(
+            BagError,
+            match=r"/tf is tf2_msgs/msg/TFMessage, not sensor_msgs/msg/PointCloud2.*/points",
+        ):
             bag.cloud_topic("/tf")
-        with pytest.raises(BagError, match=r"/points is sensor_msgs/msg/PointCloud2, not Odometry.*/odom"):
+        with pytest.raises(
+            BagError, match=r"/points is sensor_msgs/msg/PointCloud2, not Odometry.*/odom"
+        ):
             bag.sensor_poses("lidar", [fx.T0], pose_topic="/points")
         assert bag.path_topic() == "/plan"
         with pytest.raises(BagError, match="path topics"):

@@ -40,7 +40,9 @@ def test_vlp16_revolution_4_matches_the_source_pcd(real_data: Path) -> None:
 
     d = real_data / "nebula_vlp16"
     cloud = _clouds(d / "vlp16_indoor_points_ros1.bag")[3]
-    pcd = np.asarray(o3d.io.read_point_cloud(str(d / "ground_truth_decoded_1673400472138016708.pcd")).points)
+    pcd = np.asarray(
+        o3d.io.read_point_cloud(str(d / "ground_truth_decoded_1673400472138016708.pcd")).points
+    )
     assert len(pcd) == 14831
     dist, _ = cKDTree(pcd).query(cloud.points.astype(np.float64))
     assert np.median(dist) <= 1e-3
@@ -97,6 +99,8 @@ def test_inspect_reports_the_real_recordings(real_data: Path) -> None:
     with open_bag(real_data / "nebula_vlp16" / "vlp16_indoor_points_ros2") as bag:
         info = inspect_bag(bag)
     assert info["format"] == "ros2-sqlite3"
-    assert info["topics"] == [{"name": "/velodyne_points", "type": "sensor_msgs/msg/PointCloud2", "count": 4}]
+    assert info["topics"] == [
+        {"name": "/velodyne_points", "type": "sensor_msgs/msg/PointCloud2", "count": 4}
+    ]
     assert info["clouds"][0]["first_valid_points"] == VLP_COUNTS[0]
     assert abs(info["duration_s"] - 0.300143) < 1e-6

@@ -23,8 +23,14 @@ def run(*args: str) -> tuple[int, str, str]:
     return res.exit_code, res.stdout, res.stderr
 
 
-def brute_force_features(points: np.ndarray, sectors: int = 8, stacks: int = 3, el_min: float = -22.5,
-                         el_max: float = 22.5, max_range: float = 20.0) -> list[float]:
+def brute_force_features(
+    points: np.ndarray,
+    sectors: int = 8,
+    stacks: int = 3,
+    el_min: float = -22.5,
+    el_max: float = 22.5,
+    max_range: float = 20.0,
+) -> list[float]:
     """SPEC §3 point by point: sector by atan2 from +x counter-clockwise, stack 0 the highest."""
     out = [max_range] * (sectors * stacks)
     width = (el_max - el_min) / stacks
@@ -55,17 +61,36 @@ def test_inspect_json_on_a_fixture(tmp_path: Path) -> None:
 
 
 @pytest.mark.parametrize("fmt", ["ros1-lz4", "ros2-sqlite3", "ros2-db3", "ros1-mcap", "ros2-mcap"])
-def test_filter_writes_the_same_format_with_other_topics_unchanged(tmp_path: Path, fmt: str) -> None:
+def test_filter_writes_the_same_format_with_other_topics_unchanged(
+    tmp_path: Path, fmt: str
+) -> None:
     src = fx.write_all(tmp_path)[fmt]
     suffix = "" if src.is_dir() else src.suffix
     out = tmp_path / f"out{suffix}"
-    code, stdout, _ = run("filter", str(src), "--sor-k", "5", "--sor-n", "0.5", "-o", str(out), "--json", str(tmp_path / "s.json"))
+    code, stdout, _ = run(
+        "filter",
+        str(src),
+        "--sor-k",
+        "5",
+        "--sor-n",
+        "0.5",
+        "-o",
+        str(out),
+        "--json",
+        str(tmp_path / "s.json"),
+    )
     assert code == 0, stdout
     summary = json.loads((tmp_path / "s.json").read_text())
     with open_bag(src) as a, open_bag(out) as b:
         assert b.format == a.format
-        assert {t.name: t.count for t in a.topics.values()} == {t.name: t.count for t in b.topics.values()}
-        for ra, rb in zip(a.raw_messages(["/tf", "/odom", "/plan"]), b.raw_messages(["/tf", "/odom", "/plan"]), strict=True):
+        assert {t.name: t.count for t in a.topics.values()} == {
+            t.name: t.count for t in b.topics.values()
+        }
+        for ra, rb in zip(
+            a.raw_messages(["/tf", "/odom", "/plan"]),
+            b.raw_messages(["/tf", "/odom", "/plan"]),
+            strict=True,
+        ):
             assert (ra.topic, ra.log_ns, bytes(ra.data)) == (rb.topic, rb.log_ns, bytes(rb.data))
         ca, cb = list(a.clouds()), list(b.clouds())
         for i, (x, y) in enumerate(zip(ca, cb, strict=True)):
@@ -82,11 +107,22 @@ def test_filter_writes_the_same_format_with_other_topics_unchanged(tmp_path: Pat
 
 def test_filter_to_npz_and_record(tmp_path: Path) -> None:
     src = fx.write_ros1(tmp_path / "f.bag")
-    code, _, _ = run("filter", str(src), "--sor-k", "5", "-o", str(tmp_path / "o.npz"), "--record", str(tmp_path / "o.rrd"))
+    code, _, _ = run(
+        "filter",
+        str(src),
+        "--sor-k",
+        "5",
+        "-o",
+        str(tmp_path / "o.npz"),
+        "--record",
+        str(tmp_path / "o.rrd"),
+    )
     assert code == 0
     z = np.load(tmp_path / "o.npz")
     assert len(z["stamps_ns"]) == 3 and z["offsets"][-1] == len(z["points"])
-    assert len(z["points"]) + len(z["removed"]) == sum(len(fx.cloud_points(i)) - 2 for i in range(3))
+    assert len(z["points"]) + len(z["removed"]) == sum(
+        len(fx.cloud_points(i)) - 2 for i in range(3)
+    )
     assert (tmp_path / "o.rrd").stat().st_size > 1000
     assert sorted(p.name for p in tmp_path.iterdir()) == ["f.bag", "o.npz", "o.rrd"]
 
@@ -107,13 +143,28 @@ def test_features_on_the_real_vlp16_bag_equal_brute_force(real_data: Path, tmp_p
         np.testing.assert_allclose(got, brute_force_features(c.points), rtol=1e-5)
         assert row["x"] == ""  # the bag has no poses
     # With SOR and other parameters, to .npz.
-    code, _, _ = run("features", str(bag), "--sectors", "6", "--stacks", "2", "--elevation", "-15", "15",
-                     "--max-range", "8", "-o", str(tmp_path / "f.npz"))
+    code, _, _ = run(
+        "features",
+        str(bag),
+        "--sectors",
+        "6",
+        "--stacks",
+        "2",
+        "--elevation",
+        "-15",
+        "15",
+        "--max-range",
+        "8",
+        "-o",
+        str(tmp_path / "f.npz"),
+    )
     assert code == 0
     z = np.load(tmp_path / "f.npz")
     assert z["features"].shape == (4, 12)
     pts = clouds[0].points[statistical_outlier_removal(clouds[0].points, SorParams()).keep]
-    np.testing.assert_allclose(z["features"][0], brute_force_features(pts, 6, 2, -15, 15, 8), rtol=1e-5)
+    np.testing.assert_allclose(
+        z["features"][0], brute_force_features(pts, 6, 2, -15, 15, 8), rtol=1e-5
+    )
 
 
 def test_features_use_the_base_frame_and_poses_from_tf(tmp_path: Path) -> None:
@@ -142,20 +193,37 @@ def _bad_inputs(tmp: Path) -> dict[str, tuple[list[str], str]]:
     T = ros1_types().types
     f = T["sensor_msgs/msg/PointField"](name="intensity", offset=0, datatype=7, count=1)
     msg = T["sensor_msgs/msg/PointCloud2"](
-        header=T["std_msgs/msg/Header"](seq=0, stamp=T["builtin_interfaces/msg/Time"](sec=1, nanosec=0), frame_id="l"),
-        height=1, width=2, fields=[f], is_bigendian=False, point_step=4, row_step=8,
-        data=np.zeros(8, np.uint8), is_dense=True,
+        header=T["std_msgs/msg/Header"](
+            seq=0, stamp=T["builtin_interfaces/msg/Time"](sec=1, nanosec=0), frame_id="l"
+        ),
+        height=1,
+        width=2,
+        fields=[f],
+        is_bigendian=False,
+        point_step=4,
+        row_step=8,
+        data=np.zeros(8, np.uint8),
+        is_dense=True,
     )
     write_ros1_bag(tmp / "noxyz.bag", iter([("/p", "sensor_msgs/msg/PointCloud2", 10**9, msg)]))
     return {
         "missing path": (["filter", str(tmp / "nope.bag")], "no such file"),
         "empty file": (["filter", str(tmp / "empty.bag")], "empty"),
         "truncated bag": (["filter", str(tmp / "truncated.bag")], "cannot read"),
-        "truncated mcap": (["filter", str(tmp / "truncated.mcap"), "-o", str(tmp / "o.mcap")], "MCAP"),
+        "truncated mcap": (
+            ["filter", str(tmp / "truncated.mcap"), "-o", str(tmp / "o.mcap")],
+            "MCAP",
+        ),
         "not a bag": (["features", str(tmp / "notabag.bag")], "not a ROS 1 bag, ROS 2 bag or MCAP"),
         "unknown topic": (["filter", str(good), "--cloud-topic", "/nope"], "PointCloud2 topics"),
-        "wrong type": (["features", str(good), "--cloud-topic", "/tf"], "not sensor_msgs/msg/PointCloud2"),
-        "wrong pose type": (["features", str(good), "--pose-topic", "/points"], "pose topics: /odom"),
+        "wrong type": (
+            ["features", str(good), "--cloud-topic", "/tf"],
+            "not sensor_msgs/msg/PointCloud2",
+        ),
+        "wrong pose type": (
+            ["features", str(good), "--pose-topic", "/points"],
+            "pose topics: /odom",
+        ),
         "no x/y/z": (["filter", str(tmp / "noxyz.bag")], "no x/y/z field"),
         "sor-k 0": (["filter", str(good), "--sor-k", "0"], "--sor-k"),
         "negative sor-n": (["filter", str(good), "--sor-n", "-1"], "--sor-n"),
@@ -164,7 +232,9 @@ def _bad_inputs(tmp: Path) -> dict[str, tuple[list[str], str]]:
     }
 
 
-def test_bad_input_gives_one_line_exit_2_and_no_output(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+def test_bad_input_gives_one_line_exit_2_and_no_output(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
     inputs = tmp_path / "in"
     inputs.mkdir()
     work = tmp_path / "work"
@@ -174,7 +244,15 @@ def test_bad_input_gives_one_line_exit_2_and_no_output(tmp_path: Path, monkeypat
         if args[0] == "features" and "-o" not in args:
             args = [*args, "-o", str(work / "f.csv")]
         if "-o" not in args:
-            args = [*args, "-o", str(work / "out.bag"), "--json", str(work / "s.json"), "--record", str(work / "r.rrd")]
+            args = [
+                *args,
+                "-o",
+                str(work / "out.bag"),
+                "--json",
+                str(work / "s.json"),
+                "--record",
+                str(work / "r.rrd"),
+            ]
         before = sorted(p.name for p in inputs.iterdir())
         code, out, err = run(*args)
         assert code == 2, (name, out, err)
@@ -196,7 +274,9 @@ def test_filter_failing_midway_leaves_nothing(tmp_path: Path) -> None:
     write_ros1_bag(tmp_path / "b.bag", iter(msgs))
     out = tmp_path / "o"
     out.mkdir()
-    code, _, err = run("filter", str(tmp_path / "b.bag"), "-o", str(out / "x.bag"), "--record", str(out / "x.rrd"))
+    code, _, err = run(
+        "filter", str(tmp_path / "b.bag"), "-o", str(out / "x.bag"), "--record", str(out / "x.rrd")
+    )
     assert code == 2 and "no x field" in err
     assert list(out.iterdir()) == []
 

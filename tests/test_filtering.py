@@ -15,7 +15,9 @@ from rmfcli.filtering import SorParams, statistical_outlier_removal
 def brute_force_sor(points: np.ndarray, k: int, n: float, semantics: str) -> np.ndarray:
     """The definition, point by point: SPEC §4 for open3d, PCL's rules for pcl."""
     pts = [tuple(map(float, p)) for p in points]
-    valid = [i for i, p in enumerate(pts) if all(math.isfinite(c) for c in p) and any(c != 0 for c in p)]
+    valid = [
+        i for i, p in enumerate(pts) if all(math.isfinite(c) for c in p) and any(c != 0 for c in p)
+    ]
     vp = np.array([pts[i] for i in valid])
     need = k if semantics == "open3d" else k + 1
     keep = np.zeros(len(pts), dtype=bool)
@@ -53,11 +55,15 @@ def _cloud(n: int, seed: int) -> np.ndarray:
 @pytest.mark.parametrize("semantics", ["open3d", "pcl"])
 @pytest.mark.parametrize("backend", ["open3d", "scipy"])
 @pytest.mark.parametrize(("k", "n"), [(40, 0.01), (8, 1.0), (20, 0.0)])
-def test_sor_equals_brute_force_on_random_clouds(semantics: str, backend: str, k: int, n: float) -> None:
+def test_sor_equals_brute_force_on_random_clouds(
+    semantics: str, backend: str, k: int, n: float
+) -> None:
     pts = _cloud(600, seed=k)
     pts[5] = np.nan  # invalid points are never neighbours
     pts[6] = 0.0
-    res = statistical_outlier_removal(pts, SorParams(k=k, std_ratio=n, semantics=semantics, backend=backend))
+    res = statistical_outlier_removal(
+        pts, SorParams(k=k, std_ratio=n, semantics=semantics, backend=backend)
+    )
     want = brute_force_sor(pts, k, n, semantics)
     np.testing.assert_array_equal(res.keep, want)
     assert res.valid == len(pts) - 2 and res.kept == want.sum() and res.filtered

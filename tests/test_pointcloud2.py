@@ -8,12 +8,27 @@ import numpy as np
 import pytest
 
 from rmfcli.errors import BagError
-from rmfcli.pointcloud2 import FLOAT32, FLOAT64, UINT8, UINT16, CloudLayout, PointField, decode, encode, select_records
+from rmfcli.pointcloud2 import (
+    FLOAT32,
+    FLOAT64,
+    UINT8,
+    UINT16,
+    CloudLayout,
+    PointField,
+    decode,
+    encode,
+    select_records,
+)
 
 
 def test_hand_packed_big_endian_record_with_padding() -> None:
     # x y z float32 BE at 4/8/12 (0..3 padding), ring uint16 BE at 16, 4 bytes padding at the end.
-    fields = (PointField("x", 4, FLOAT32), PointField("y", 8, FLOAT32), PointField("z", 12, FLOAT32), PointField("ring", 16, UINT16))
+    fields = (
+        PointField("x", 4, FLOAT32),
+        PointField("y", 8, FLOAT32),
+        PointField("z", 12, FLOAT32),
+        PointField("ring", 16, UINT16),
+    )
     rec1 = b"\xff" * 4 + struct.pack(">fffH", 1.5, -2.0, 3.25, 7) + b"\0" * 4
     rec2 = b"\0" * 4 + struct.pack(">fffH", 0.0, 0.0, 0.0, 9) + b"\0" * 4  # no return
     layout = CloudLayout(fields, 1, 2, 22, 44, True)
@@ -21,7 +36,7 @@ def test_hand_packed_big_endian_record_with_padding() -> None:
     np.testing.assert_array_equal(dec.points, [[1.5, -2.0, 3.25]])
     assert dec.fields["ring"].tolist() == [7]
     assert dec.fields["ring"].dtype == np.dtype("=u2")
-    assert dec.index.tolist() == [0] and dec.total == 2
+    assert dec.record_index.tolist() == [0] and dec.total == 2
 
 
 @pytest.mark.parametrize("bigendian", [False, True])
@@ -34,8 +49,10 @@ def test_encode_decode_round_trip(bigendian: bool, point_step: int | None) -> No
     t = rng.uniform(0, 0.1, 100)  # float64
     normal = rng.normal(size=(100, 3)).astype(np.float32)  # a count-3 field
     layout, data = encode(
-        pts, {"intensity": inten, "ring": ring, "time": t, "normal": normal},
-        point_step=point_step, bigendian=bigendian,
+        pts,
+        {"intensity": inten, "ring": ring, "time": t, "normal": normal},
+        point_step=point_step,
+        bigendian=bigendian,
     )
     assert layout.is_bigendian is bigendian
     assert [f.datatype for f in layout.fields][3:] == [FLOAT32, UINT16, FLOAT64, FLOAT32]
@@ -56,21 +73,23 @@ def test_organised_cloud_with_row_padding_drops_nan_and_zero() -> None:
     layout, data = encode(pts, {"v": np.arange(h * w, dtype=np.uint8)}, height=h)
     # Pad every row with 3 junk bytes: row_step > width × point_step.
     step = layout.point_step
-    rows = [data[r * w * step:(r + 1) * w * step] + b"\xab\xcd\xef" for r in range(h)]
+    rows = [data[r * w * step : (r + 1) * w * step] + b"\xab\xcd\xef" for r in range(h)]
     padded = layout._replace(row_step=w * step + 3)
     dec = decode(padded, b"".join(rows))
     keep = [i for i in range(h * w) if i not in (3, 7, 11)]
     np.testing.assert_array_equal(dec.points, pts[keep])
     assert dec.fields["v"].tolist() == keep
-    assert dec.index.tolist() == keep
+    assert dec.record_index.tolist() == keep
     # Selecting records re-emits them unchanged as an unorganised cloud.
-    lay2, data2 = select_records(padded, b"".join(rows), dec.index[:4])
+    lay2, data2 = select_records(padded, b"".join(rows), dec.record_index[:4])
     assert (lay2.height, lay2.width, lay2.row_step) == (1, 4, 4 * step)
     np.testing.assert_array_equal(decode(lay2, data2).points, pts[keep[:4]])
 
 
 def test_missing_xyz_truncated_and_misfit_fields_are_errors() -> None:
-    layout = CloudLayout((PointField("x", 0, FLOAT32), PointField("intensity", 4, FLOAT32)), 1, 1, 8, 8)
+    layout = CloudLayout(
+        (PointField("x", 0, FLOAT32), PointField("intensity", 4, FLOAT32)), 1, 1, 8, 8
+    )
     with pytest.raises(BagError, match=r"no y/z field \(it has: x, intensity\)"):
         decode(layout, b"\0" * 8)
     good, data = encode(np.ones((10, 3), np.float32))

@@ -30,11 +30,14 @@ class McapBackend:
             summary = self._reader.get_summary()
         except Exception as err:
             self._file.close()
-            raise BagError(f"{path}: cannot read it as an MCAP file ({err or type(err).__name__})") from err
+            raise BagError(
+                f"{path}: cannot read it as an MCAP file ({err or type(err).__name__})"
+            ) from err
         if self.profile not in ("ros1", "ros2"):
             self._file.close()
             raise BagError(
-                f"{path}: MCAP profile {self.profile!r} is not a ROS recording (expected ros1 or ros2)"
+                f"{path}: MCAP profile {self.profile!r} is not a ROS recording "
+                "(expected ros1 or ros2)"
             )
         self.format = f"{self.profile}-mcap"
         self.encoding = "ros1" if self.profile == "ros1" else "cdr"
@@ -52,7 +55,10 @@ class McapBackend:
             if summary.statistics is not None:
                 self._counts = dict(summary.statistics.channel_message_counts)
                 st = summary.statistics
-                self._span = (int(st.message_start_time), int(st.message_end_time) + 1 if st.message_count else 0)
+                self._span = (
+                    int(st.message_start_time),
+                    int(st.message_end_time) + 1 if st.message_count else 0,
+                )
             else:
                 self._scan()
         for sc in self._schemas.values():
@@ -65,7 +71,9 @@ class McapBackend:
         lo, hi = None, None
         try:
             self._file.seek(0)
-            for schema, channel, message in make_reader(self._file).iter_messages(log_time_order=False):
+            for schema, channel, message in make_reader(self._file).iter_messages(
+                log_time_order=False
+            ):
                 if schema is not None:
                     self._schemas[schema.id] = schema
                 self._channels[channel.id] = channel
@@ -73,7 +81,9 @@ class McapBackend:
                 lo = message.log_time if lo is None else min(lo, message.log_time)
                 hi = message.log_time if hi is None else max(hi, message.log_time)
         except Exception as err:
-            raise BagError(f"{self.path}: MCAP file is truncated or corrupt ({err or type(err).__name__})") from err
+            raise BagError(
+                f"{self.path}: MCAP file is truncated or corrupt ({err or type(err).__name__})"
+            ) from err
         self._counts = counts
         self._span = (int(lo or 0), int(hi) + 1 if hi is not None else 0)
 
@@ -114,11 +124,19 @@ class McapBackend:
                     self._schemas[schema.id] = schema
                     self._register(schema)
                 self._channels.setdefault(channel.id, channel)
-                yield RawMessage(channel.topic, self._msgtype(channel), int(message.log_time), message.data, (channel, message))
+                yield RawMessage(
+                    channel.topic,
+                    self._msgtype(channel),
+                    int(message.log_time),
+                    message.data,
+                    (channel, message),
+                )
         except BagError:
             raise
         except Exception as err:
-            raise BagError(f"{self.path}: MCAP file is truncated or corrupt ({err or type(err).__name__})") from err
+            raise BagError(
+                f"{self.path}: MCAP file is truncated or corrupt ({err or type(err).__name__})"
+            ) from err
 
     def schemas_and_channels(self) -> tuple[dict[int, Any], dict[int, Any]]:
         return self._schemas, self._channels
@@ -157,7 +175,11 @@ class McapCopier:
                 channel.topic, channel.message_encoding, sid, dict(channel.metadata)
             )
         self._writer.add_message(
-            cid, log_time=message.log_time, data=bytes(data), publish_time=message.publish_time, sequence=message.sequence
+            cid,
+            log_time=message.log_time,
+            data=bytes(data),
+            publish_time=message.publish_time,
+            sequence=message.sequence,
         )
 
     def close(self) -> None:

@@ -51,7 +51,9 @@ class TypeSystem:
         if msgtype in self._known:
             return
         sep = "=" * 80 + "\n"
-        parts = [p.split("\n", 1)[1] for p in text.split(sep)[1:]] if text.startswith(sep) else [text]
+        parts = (
+            [p.split("\n", 1)[1] for p in text.split(sep)[1:]] if text.startswith(sep) else [text]
+        )
         try:
             for idl in parts:
                 self._store.register(get_types_from_idl(idl))
@@ -64,7 +66,9 @@ class TypeSystem:
             return self._store
         if msgtype in self._default.fielddefs:
             return self._default
-        raise BagError(f"the bag does not define message type {msgtype} and rmfcli does not know it")
+        raise BagError(
+            f"the bag does not define message type {msgtype} and rmfcli does not know it"
+        )
 
     def deserialize(self, data: bytes | memoryview, msgtype: str) -> Any:
         store = self._store_for(msgtype)
@@ -73,7 +77,9 @@ class TypeSystem:
                 return store.deserialize_ros1(data, msgtype)
             return store.deserialize_cdr(data, msgtype)
         except Exception as err:
-            raise BagError(f"cannot decode a {msgtype} message ({err}); the bag may be corrupt") from err
+            raise BagError(
+                f"cannot decode a {msgtype} message ({err}); the bag may be corrupt"
+            ) from err
 
     def serialize(self, msg: Any, msgtype: str) -> bytes:
         store = self._store_for(msgtype)
@@ -101,7 +107,9 @@ class Ros1BagBackend:
         try:
             self._reader.open()
         except Exception as err:
-            raise _reader_error(path, "ROS 1 bag (truncated, unindexed or not a bag?)", err) from err
+            raise _reader_error(
+                path, "ROS 1 bag (truncated, unindexed or not a bag?)", err
+            ) from err
         self.types = TypeSystem(ros1=True)
         for c in self._reader.connections:
             self.types.add_msg(c.msgtype, c.msgdef.data)
@@ -111,7 +119,9 @@ class Ros1BagBackend:
         for c in self._reader.connections:
             entry = counts.setdefault(c.topic, [c.msgtype, 0])
             entry[1] += c.msgcount
-        return [TopicInfo(t, normalize_msgtype(v[0]), v[1], self.encoding) for t, v in counts.items()]
+        return [
+            TopicInfo(t, normalize_msgtype(v[0]), v[1], self.encoding) for t, v in counts.items()
+        ]
 
     def time_span(self) -> tuple[int, int]:
         if not self._reader.message_count:
@@ -182,7 +192,9 @@ class Ros2DirBackend:
         for c in self._reader.connections:
             entry = counts.setdefault(c.topic, [c.msgtype, 0])
             entry[1] += c.msgcount
-        return [TopicInfo(t, normalize_msgtype(v[0]), v[1], self.encoding) for t, v in counts.items()]
+        return [
+            TopicInfo(t, normalize_msgtype(v[0]), v[1], self.encoding) for t, v in counts.items()
+        ]
 
     def time_span(self) -> tuple[int, int]:
         if not self._reader.message_count:
@@ -213,9 +225,12 @@ class Db3Backend:
         self.path = path
         try:
             self._db = sqlite3.connect(f"file:{path}?mode=ro&immutable=1", uri=True)
-            rows = self._db.execute("SELECT id, name, type, serialization_format FROM topics").fetchall()
+            rows = self._db.execute(
+                "SELECT id, name, type, serialization_format FROM topics"
+            ).fetchall()
             stats = self._db.execute(
-                "SELECT topic_id, COUNT(*), MIN(timestamp), MAX(timestamp) FROM messages GROUP BY topic_id"
+                "SELECT topic_id, COUNT(*), MIN(timestamp), MAX(timestamp) FROM messages "
+                "GROUP BY topic_id"
             ).fetchall()
         except sqlite3.Error as err:
             raise _reader_error(path, "ROS 2 sqlite3 bag", err) from err
@@ -235,7 +250,9 @@ class Db3Backend:
                 self.types.add_idl(text, typ)
         for _, (name, _typ, fmt) in self._topics.items():
             if fmt != "cdr":
-                raise BagError(f"{path}: topic {name} is serialised as {fmt!r}; only cdr is supported")
+                raise BagError(
+                    f"{path}: topic {name} is serialised as {fmt!r}; only cdr is supported"
+                )
 
     def topics(self) -> list[TopicInfo]:
         return [
@@ -309,7 +326,11 @@ class Ros2Copier:
     def __init__(self, path: Path, source: Ros2DirBackend | Db3Backend) -> None:
         from rosbags.rosbag2 import StoragePlugin, Writer
 
-        plugin = StoragePlugin.MCAP if getattr(source, "storage", "sqlite3") == "mcap" else StoragePlugin.SQLITE3
+        plugin = (
+            StoragePlugin.MCAP
+            if getattr(source, "storage", "sqlite3") == "mcap"
+            else StoragePlugin.SQLITE3
+        )
         self._writer = Writer(path, version=8, storage_plugin=plugin)
         self._writer.open()
         self._source = source
@@ -327,14 +348,21 @@ class Ros2Copier:
                     kwargs["rihs01"] = h.digest or None
             if "msgdef" not in kwargs:
                 kwargs["typestore"] = self._source.types._store_for(raw.msgtype)
-            out = self._conns[raw.topic] = self._writer.add_connection(raw.topic, raw.msgtype, **kwargs)
+            out = self._conns[raw.topic] = self._writer.add_connection(
+                raw.topic, raw.msgtype, **kwargs
+            )
         self._writer.write(out, raw.log_ns, data)
 
     def close(self) -> None:
         self._writer.close()
 
 
-def write_ros1_bag(path: Path, messages: Iterator[tuple[str, str, int, Any]], compression: str | None = None, latched: Collection[str] = ()) -> None:
+def write_ros1_bag(
+    path: Path,
+    messages: Iterator[tuple[str, str, int, Any]],
+    compression: str | None = None,
+    latched: Collection[str] = (),
+) -> None:
     """Write (topic, msgtype, log_ns, message object) tuples into a new ROS 1 bag (Noetic types)."""
     from rosbags.rosbag1 import Writer
 
@@ -367,7 +395,9 @@ def ros1_types() -> Any:
 
         store = get_typestore(Stores.ROS1_NOETIC)
         store.register(
-            get_types_from_msg("geometry_msgs/TransformStamped[] transforms", "tf2_msgs/msg/TFMessage")
+            get_types_from_msg(
+                "geometry_msgs/TransformStamped[] transforms", "tf2_msgs/msg/TFMessage"
+            )
         )
         _ROS1_STORE = store
     return _ROS1_STORE

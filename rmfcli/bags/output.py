@@ -1,4 +1,4 @@
-"""Writing outputs without ever leaving half of one behind: a temporary sibling, renamed at the end."""
+"""Outputs never half-written: a temporary sibling, renamed when complete."""
 
 from __future__ import annotations
 

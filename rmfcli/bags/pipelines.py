@@ -18,8 +18,8 @@ import numpy as np
 
 from rmfcli.bags.output import atomic_path
 from rmfcli.bags.reader import INFO_TOPIC, Bag
-from rmfcli.bags.records import PATH_TYPES, POINTCLOUD2, POSE_TYPES, TFMESSAGE
 from rmfcli.bags.recording import FilterRecorder, NullFilterRecorder
+from rmfcli.bags.records import PATH_TYPES, POINTCLOUD2, POSE_TYPES, TFMESSAGE
 from rmfcli.bags.writer import BagCopy, check_output_name
 from rmfcli.errors import BagError
 from rmfcli.features import FeatureParams, pointcloud_features
@@ -76,7 +76,12 @@ def inspect_bag(bag: Bag) -> dict[str, Any]:
             entry.update(
                 frame_id=str(msg.header.frame_id),
                 fields=[
-                    {"name": f.name, "offset": f.offset, "type": DATATYPES.get(f.datatype, "?"), "count": f.count}
+                    {
+                        "name": f.name,
+                        "offset": f.offset,
+                        "type": DATATYPES.get(f.datatype, "?"),
+                        "count": f.count,
+                    }
                     for f in layout.fields
                 ],
                 point_step=layout.point_step,
@@ -86,7 +91,9 @@ def inspect_bag(bag: Bag) -> dict[str, Any]:
                 first_points=layout.height * layout.width,
             )
             try:
-                entry["first_valid_points"] = int(decode(layout, msg.data, keep_fields=False).points.shape[0])
+                entry["first_valid_points"] = int(
+                    decode(layout, msg.data, keep_fields=False).points.shape[0]
+                )
             except BagError as err:
                 entry["error"] = str(err)
             break
@@ -103,8 +110,10 @@ def inspect_bag(bag: Bag) -> dict[str, Any]:
         try:
             sp = bag.sensor_poses(clouds[0]["frame_id"], [], None)
             poses.update(
-                found=not sp.source.startswith("none"), source=sp.source,
-                body_frame=sp.body_frame, world_frame=sp.world_frame,
+                found=not sp.source.startswith("none"),
+                source=sp.source,
+                body_frame=sp.body_frame,
+                world_frame=sp.world_frame,
             )
         except BagError as err:
             poses.update(found=False, error=str(err))
@@ -114,7 +123,10 @@ def inspect_bag(bag: Bag) -> dict[str, Any]:
     path_topics = bag.topics_of_type(*PATH_TYPES)
     out["path"] = {
         "found": bool(path_topics),
-        "topics": [{"name": t, "type": bag.topics[t].msgtype, "count": bag.topics[t].count} for t in path_topics],
+        "topics": [
+            {"name": t, "type": bag.topics[t].msgtype, "count": bag.topics[t].count}
+            for t in path_topics
+        ],
     }
     return out
 
@@ -168,17 +180,26 @@ def filter_bag(
             res = statistical_outlier_removal(cloud.points, params)
             ms = (time.perf_counter() - t0) * 1e3
             scans.append(
-                {"stamp_ns": cloud.stamp_ns, "points_in": res.valid, "points_kept": res.kept,
-                 "ms": round(ms, 3), "filtered": res.filtered}
+                {
+                    "stamp_ns": cloud.stamp_ns,
+                    "points_in": res.valid,
+                    "points_kept": res.kept,
+                    "ms": round(ms, 3),
+                    "filtered": res.filtered,
+                }
             )
             kept_pts = cloud.points[res.keep]
             removed_pts = cloud.points[~res.keep]
             recorder.log_scan(cloud.stamp_ns, cloud.frame_id, kept_pts, removed_pts)
             if copy is not None:
-                layout, data = select_records(cloud.layout, msg.data, cloud.index[res.keep])
+                layout, data = select_records(cloud.layout, msg.data, cloud.record_index[res.keep])
                 new = dataclasses.replace(
-                    msg, height=1, width=layout.width, row_step=layout.row_step,
-                    data=np.frombuffer(data, dtype=np.uint8), is_dense=True,
+                    msg,
+                    height=1,
+                    width=layout.width,
+                    row_step=layout.row_step,
+                    data=np.frombuffer(data, dtype=np.uint8),
+                    is_dense=True,
                 )
                 copy.write(raw, bag.serialize(new, raw.msgtype))
             else:
@@ -208,7 +229,9 @@ def filter_bag(
     }
 
 
-def _save_filtered_npz(path: Path, arrays: dict[str, list[Any]], frame: str, params: SorParams) -> None:
+def _save_filtered_npz(
+    path: Path, arrays: dict[str, list[Any]], frame: str, params: SorParams
+) -> None:
     kept = arrays["kept"]
     removed = arrays["removed"]
     with path.open("wb") as f:
@@ -218,7 +241,9 @@ def _save_filtered_npz(path: Path, arrays: dict[str, list[Any]], frame: str, par
             points=np.concatenate(kept) if kept else np.empty((0, 3), np.float32),
             offsets=np.concatenate([[0], np.cumsum([len(k) for k in kept])]).astype(np.int64),
             removed=np.concatenate(removed) if removed else np.empty((0, 3), np.float32),
-            removed_offsets=np.concatenate([[0], np.cumsum([len(r) for r in removed])]).astype(np.int64),
+            removed_offsets=np.concatenate([[0], np.cumsum([len(r) for r in removed])]).astype(
+                np.int64
+            ),
             frame_id=np.asarray(frame),
             sor=np.asarray(json.dumps(params.to_dict())),
         )
@@ -289,12 +314,19 @@ def bag_features(
         if out.suffix == ".npz":
             with tmp.open("wb") as f:
                 np.savez(
-                    f, stamp_ns=st, features=feats, position=poses.positions,
-                    orientation=poses.quaternions, pose_valid=poses.valid,
-                    body_frame=np.asarray(poses.body_frame), meta=np.asarray(json.dumps(meta)),
+                    f,
+                    stamp_ns=st,
+                    features=feats,
+                    position=poses.positions,
+                    orientation=poses.quaternions,
+                    pose_valid=poses.valid,
+                    body_frame=np.asarray(poses.body_frame),
+                    meta=np.asarray(json.dumps(meta)),
                 )
         else:
-            _write_features_csv(tmp, meta, why, st, feats, poses.positions, poses.quaternions, poses.valid)
+            _write_features_csv(
+                tmp, meta, why, st, feats, poses.positions, poses.quaternions, poses.valid
+            )
     return {
         **meta,
         "output": str(out),
@@ -305,8 +337,14 @@ def bag_features(
 
 
 def _write_features_csv(
-    path: Path, meta: dict[str, Any], why: str, stamps: np.ndarray, feats: np.ndarray,
-    pos: np.ndarray, quat: np.ndarray, valid: np.ndarray,
+    path: Path,
+    meta: dict[str, Any],
+    why: str,
+    stamps: np.ndarray,
+    feats: np.ndarray,
+    pos: np.ndarray,
+    quat: np.ndarray,
+    valid: np.ndarray,
 ) -> None:
     n = feats.shape[1]
     cols = ["stamp_ns", *[f"d{i}" for i in range(n)], "x", "y", "z", "qx", "qy", "qz", "qw"]
@@ -317,10 +355,7 @@ def _write_features_csv(
         f.write(",".join(cols) + "\n")
         for i in range(len(stamps)):
             d = ",".join(f"{v:.6g}" for v in feats[i])
-            if valid[i]:
-                p = ",".join(f"{v:.6f}" for v in (*pos[i], *quat[i]))
-            else:
-                p = ",,,,,,"
+            p = ",".join(f"{v:.6f}" for v in (*pos[i], *quat[i])) if valid[i] else ",,,,,,"
             f.write(f"{int(stamps[i])},{d},{p}\n")
 
 

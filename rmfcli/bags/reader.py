@@ -83,9 +83,7 @@ def detect_format(path: Path) -> str:
         return "mcap"
     if head.startswith(SQLITE_MAGIC):
         return "ros2-sqlite3"
-    raise BagError(
-        f"{path}: not a ROS 1 bag, ROS 2 bag or MCAP file (it starts with {head[:8]!r})"
-    )
+    raise BagError(f"{path}: not a ROS 1 bag, ROS 2 bag or MCAP file (it starts with {head[:8]!r})")
 
 
 def _open_backend(path: Path) -> Backend:
@@ -122,7 +120,10 @@ def _quat(q: Any) -> tuple[float, float, float, float]:
 def cloud_layout(msg: Any) -> CloudLayout:
     """The ``CloudLayout`` of a decoded sensor_msgs/PointCloud2 message object."""
     return CloudLayout(
-        tuple(PointField(str(f.name), int(f.offset), int(f.datatype), int(f.count)) for f in msg.fields),
+        tuple(
+            PointField(str(f.name), int(f.offset), int(f.datatype), int(f.count))
+            for f in msg.fields
+        ),
         int(msg.height),
         int(msg.width),
         int(msg.point_step),
@@ -176,14 +177,23 @@ class Bag:
     def serialize(self, msg: Any, msgtype: str) -> bytes:
         return bytes(self._backend.types.serialize(msg, msgtype))
 
-    def _choose(self, override: str | None, msgtypes: tuple[str, ...], what: str, option: str, required: bool) -> str | None:
+    def _choose(
+        self,
+        override: str | None,
+        msgtypes: tuple[str, ...],
+        what: str,
+        option: str,
+        required: bool,
+    ) -> str | None:
         candidates = self.topics_of_type(*msgtypes)
         listing = ", ".join(candidates) or "none"
         kinds = " or ".join(msgtypes)
         if override is not None:
             info = self.topics.get(override)
             if info is None:
-                raise BagError(f"{self.path}: no topic {override!r}; {what} topics ({kinds}): {listing}")
+                raise BagError(
+                    f"{self.path}: no topic {override!r}; {what} topics ({kinds}): {listing}"
+                )
             if info.msgtype not in msgtypes:
                 raise BagError(
                     f"{self.path}: topic {override} is {info.msgtype}, not {kinds}; "
@@ -235,7 +245,7 @@ class Bag:
             dec.points,
             dec.fields,
             layout,
-            dec.index,
+            dec.record_index,
         )
         return cloud, msg
 
@@ -247,7 +257,7 @@ class Bag:
 
     # -- frames and poses ----------------------------------------------------------------------
     def tf_tree(self) -> TfTree:
-        """The frame tree of every TFMessage topic (``/tf_static`` and any ``*tf_static`` are static)."""
+        """The frame tree of every TFMessage topic (``*tf_static`` topics are static)."""
         if self._tf is None:
             tree = TfTree()
             topics = self.topics_of_type(TFMESSAGE)
@@ -313,7 +323,11 @@ class Bag:
         tree = self.tf_tree()
         sensor = sensor_frame.lstrip("/")
         body = tree.static_root(sensor) if sensor in tree.frames else sensor
-        T_body_sensor = tree.lookup(body, sensor, stamps[:1] if len(stamps) else [0])[0][0] if body != sensor else np.eye(4)
+        T_body_sensor = (
+            tree.lookup(body, sensor, stamps[:1] if len(stamps) else [0])[0][0]
+            if body != sensor
+            else np.eye(4)
+        )
         nan = np.full((len(stamps), 3), np.nan), np.full((len(stamps), 4), np.nan)
         tf_topics = self.topics_of_type(TFMESSAGE)
         use_tf = False
@@ -335,29 +349,55 @@ class Bag:
                 pose_topic = self._choose(None, POSE_TYPES, "pose", "--pose-topic", False)
         if use_tf:
             if tree.parent(body) is None:
-                return SensorPoses(body, None, T_body_sensor, stamps, *nan, np.zeros(len(stamps), bool), "none (tf has no transform above " + body + ")")
+                return SensorPoses(
+                    body,
+                    None,
+                    T_body_sensor,
+                    stamps,
+                    *nan,
+                    np.zeros(len(stamps), bool),
+                    "none (tf has no transform above " + body + ")",
+                )
             world = tree.root(body)
             T, valid = tree.lookup(world, body, stamps)
             from rmfcli.geometry import matrix_to_quaternion
 
             pos = np.where(valid[:, None], T[:, :3, 3], np.nan)
             quat = np.where(valid[:, None], matrix_to_quaternion(T[:, :3, :3]), np.nan)
-            return SensorPoses(body, world, T_body_sensor, stamps, pos, quat, valid, f"tf ({', '.join(tf_topics)})")
+            return SensorPoses(
+                body, world, T_body_sensor, stamps, pos, quat, valid, f"tf ({', '.join(tf_topics)})"
+            )
         if pose_topic is None:
-            return SensorPoses(body, None, T_body_sensor, stamps, *nan, np.zeros(len(stamps), bool), "none")
+            return SensorPoses(
+                body, None, T_body_sensor, stamps, *nan, np.zeros(len(stamps), bool), "none"
+            )
         track = self.pose_track(pose_topic)
         child = track.child or body
-        if child != body and child in tree.frames and child in tree.ancestors(sensor) and all(
-            tree.is_static(f) for f in tree.ancestors(sensor)[: tree.ancestors(sensor).index(child)]
+        if (
+            child != body
+            and child in tree.frames
+            and child in tree.ancestors(sensor)
+            and all(
+                tree.is_static(f)
+                for f in tree.ancestors(sensor)[: tree.ancestors(sensor).index(child)]
+            )
         ):
             body = child
-            T_body_sensor = tree.lookup(body, sensor, stamps[:1])[0][0] if body != sensor else np.eye(4)
+            T_body_sensor = (
+                tree.lookup(body, sensor, stamps[:1])[0][0] if body != sensor else np.eye(4)
+            )
         elif child == sensor:
             body, T_body_sensor = sensor, np.eye(4)
         pos, quat, valid = interpolate_poses(
-            track.stamps_ns, track.positions, track.quaternions, stamps, max_extrapolation_ns=max_extrapolation_ns
+            track.stamps_ns,
+            track.positions,
+            track.quaternions,
+            stamps,
+            max_extrapolation_ns=max_extrapolation_ns,
         )
-        return SensorPoses(body, track.parent or None, T_body_sensor, stamps, pos, quat, valid, pose_topic)
+        return SensorPoses(
+            body, track.parent or None, T_body_sensor, stamps, pos, quat, valid, pose_topic
+        )
 
     # -- planner path --------------------------------------------------------------------------
     def planner_paths(self, topic: str | None = None) -> list[PlannerPath]:
@@ -375,7 +415,9 @@ class Bag:
                     _stamp_ns(msg.header.stamp) or raw.log_ns,
                     str(msg.header.frame_id).lstrip("/"),
                     np.asarray([_vec(p.position) for p in poses], dtype=np.float64).reshape(-1, 3),
-                    np.asarray([_quat(p.orientation) for p in poses], dtype=np.float64).reshape(-1, 4),
+                    np.asarray([_quat(p.orientation) for p in poses], dtype=np.float64).reshape(
+                        -1, 4
+                    ),
                 )
             )
         return out

@@ -19,7 +19,13 @@ REMOVED_COLOR = (255, 0, 0)
 class NullFilterRecorder:
     """The do-nothing twin."""
 
-    def log_scan(self, stamp_ns: int, frame_id: str, kept: npt.NDArray[np.float32], removed: npt.NDArray[np.float32]) -> None:
+    def log_scan(
+        self,
+        stamp_ns: int,
+        frame_id: str,
+        kept: npt.NDArray[np.float32],
+        removed: npt.NDArray[np.float32],
+    ) -> None:
         pass
 
     def close(self) -> None:
@@ -38,7 +44,13 @@ class FilterRecorder:
         self._rec.log("description", rr.TextDocument(description), static=True)
         self._rec.log("cloud", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
 
-    def log_scan(self, stamp_ns: int, frame_id: str, kept: npt.NDArray[np.float32], removed: npt.NDArray[np.float32]) -> None:
+    def log_scan(
+        self,
+        stamp_ns: int,
+        frame_id: str,
+        kept: npt.NDArray[np.float32],
+        removed: npt.NDArray[np.float32],
+    ) -> None:
         rr = self._rr
         self._rec.set_time("stamp", timestamp=np.datetime64(int(stamp_ns), "ns"))
         self._rec.log("cloud/kept", rr.Points3D(kept, colors=KEPT_COLOR, radii=0.02))

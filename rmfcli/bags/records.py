@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Any, NamedTuple
 
 import numpy as np
@@ -22,7 +23,8 @@ POSE_TYPES = (ODOMETRY, POSE_STAMPED, POSE_COV_STAMPED)
 PATH_TYPES = (PATH, POSE_ARRAY)
 
 
-class TopicInfo(NamedTuple):
+@dataclass(frozen=True)
+class TopicInfo:
     """One topic of a bag.
 
     Attributes:
@@ -65,7 +67,7 @@ class Cloud(NamedTuple):
         points: (N, 3) float32, metres, sensor frame; NaN and (0, 0, 0) points dropped.
         fields: the other per-point fields present (intensity, ring, time, …), each (N,) or (N, c).
         layout: the message's field layout and size.
-        index: (N,) int64 record index of each point in the message.
+        record_index: (N,) int64 record index of each point in the message.
     """
 
     stamp_ns: int
@@ -74,7 +76,7 @@ class Cloud(NamedTuple):
     points: npt.NDArray[np.float32]
     fields: dict[str, npt.NDArray[Any]]
     layout: CloudLayout
-    index: npt.NDArray[np.int64]
+    record_index: npt.NDArray[np.int64]
 
 
 class PoseTrack(NamedTuple):

@@ -38,7 +38,9 @@ class TfTree:
 
     def __init__(self, max_extrapolation_ns: int = DEFAULT_MAX_EXTRAPOLATION_NS) -> None:
         self._edges: dict[str, _Edge] = {}
-        self._arrays: dict[str, tuple[npt.NDArray[np.int64], npt.NDArray[np.float64], npt.NDArray[np.float64]]] = {}
+        self._arrays: dict[
+            str, tuple[npt.NDArray[np.int64], npt.NDArray[np.float64], npt.NDArray[np.float64]]
+        ] = {}
         self.max_extrapolation_ns = max_extrapolation_ns
 
     def add(
@@ -85,7 +87,9 @@ class TfTree:
         chain = [frame.lstrip("/")]
         while (p := self.parent(chain[-1])) is not None:
             if p in chain:
-                raise BagError(f"tf frames form a loop through {p!r}; the recording is inconsistent")
+                raise BagError(
+                    f"tf frames form a loop through {p!r}; the recording is inconsistent"
+                )
             chain.append(p)
         return chain
 
@@ -99,7 +103,9 @@ class TfTree:
     def root(self, frame: str) -> str:
         return self.ancestors(frame)[-1]
 
-    def _edge_at(self, child: str, stamps: npt.NDArray[np.int64]) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.bool_]]:
+    def _edge_at(
+        self, child: str, stamps: npt.NDArray[np.int64]
+    ) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.bool_]]:
         edge = self._edges[child]
         if child not in self._arrays:
             order = np.argsort(np.asarray(edge.stamps, dtype=np.int64), kind="stable")
@@ -119,7 +125,9 @@ class TfTree:
         T = make_transform(np.where(valid[:, None], quat, (0.0, 0.0, 0.0, 1.0)), np.nan_to_num(pos))
         return T, valid
 
-    def _to_ancestor(self, frame: str, ancestor: str, stamps: npt.NDArray[np.int64]) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.bool_]]:
+    def _to_ancestor(
+        self, frame: str, ancestor: str, stamps: npt.NDArray[np.int64]
+    ) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.bool_]]:
         """T_ancestor_frame at each stamp."""
         T = np.broadcast_to(np.eye(4), (len(stamps), 4, 4)).copy()
         valid = np.ones(len(stamps), dtype=bool)

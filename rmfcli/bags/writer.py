@@ -6,8 +6,8 @@ import shutil
 from pathlib import Path
 from typing import Any, Protocol
 
-from rmfcli.bags.records import RawMessage
 from rmfcli.bags.reader import Bag
+from rmfcli.bags.records import RawMessage
 from rmfcli.errors import BagError
 
 # The output file suffix each format must have (a ROS 2 folder has none).

@@ -13,11 +13,18 @@ import click
 from rmfcli.cli import cli, user_errors
 
 BAG_ARG = click.argument("bag", required=False, type=click.Path(path_type=Path))
-CLOUD_TOPIC = click.option("--cloud-topic", default=None, help="PointCloud2 topic (default: the only one).")
+CLOUD_TOPIC = click.option(
+    "--cloud-topic", default=None, help="PointCloud2 topic (default: the only one)."
+)
 SOR_K = click.option("--sor-k", type=int, default=40, show_default=True, help="SOR neighbours k.")
-SOR_N = click.option("--sor-n", type=float, default=0.01, show_default=True, help="SOR std ratio n.")
+SOR_N = click.option(
+    "--sor-n", type=float, default=0.01, show_default=True, help="SOR std ratio n."
+)
 SOR_SEM = click.option(
-    "--sor-semantics", type=str, default="open3d", show_default=True,
+    "--sor-semantics",
+    type=str,
+    default="open3d",
+    show_default=True,
     help="open3d: k counts the point itself; pcl: k neighbours besides it (docs/data.md).",
 )
 
@@ -34,12 +41,23 @@ def _bag_path(bag: Path | None) -> Path:
 def _progress(label: str) -> Iterator[Any]:
     """A rich progress bar on stderr; yields a ``(done, total)`` callback."""
     from rich.console import Console
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
+    from rich.progress import (
+        BarColumn,
+        MofNCompleteColumn,
+        Progress,
+        TextColumn,
+        TimeRemainingColumn,
+    )
 
     console = Console(stderr=True)
     with Progress(
-        TextColumn(label), BarColumn(), MofNCompleteColumn(), TimeRemainingColumn(),
-        console=console, transient=True, disable=not console.is_terminal,
+        TextColumn(label),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TimeRemainingColumn(),
+        console=console,
+        transient=True,
+        disable=not console.is_terminal,
     ) as bar:
         task = bar.add_task(label, total=None)
 
@@ -78,8 +96,10 @@ def _print_inspect(info: dict[str, Any]) -> None:
         con.print(f"[bold yellow]SYNTHETIC DATA[/]: {info['note']}")
     elif info["note"]:
         con.print(info["note"])
-    con.print(f"{info['file']}: [bold]{info['format']}[/], {info['duration_s']:.3f} s "
-              f"({info['start_ns']} … {info['end_ns']} ns)")
+    con.print(
+        f"{info['file']}: [bold]{info['format']}[/], {info['duration_s']:.3f} s "
+        f"({info['start_ns']} … {info['end_ns']} ns)"
+    )
     table = Table("topic", "type", "messages")
     for t in info["topics"]:
         table.add_row(t["name"], t["type"], str(t["count"]))
@@ -87,8 +107,9 @@ def _print_inspect(info: dict[str, Any]) -> None:
     for c in info["clouds"]:
         fields = " ".join(f"{f['name']}:{f['type']}@{f['offset']}" for f in c.get("fields", []))
         con.print(
-            f"cloud {c['topic']} (frame {c.get('frame_id', '?')}): {c.get('height', 0)} × {c.get('width', 0)}"
-            f" points, point_step {c.get('point_step', '?')}, first scan {c.get('first_valid_points', '?')} valid; "
+            f"cloud {c['topic']} (frame {c.get('frame_id', '?')}): "
+            f"{c.get('height', 0)} × {c.get('width', 0)} points, point_step "
+            f"{c.get('point_step', '?')}, first scan {c.get('first_valid_points', '?')} valid; "
             f"fields {fields}"
         )
     p = info["poses"]
@@ -101,7 +122,10 @@ def _print_inspect(info: dict[str, Any]) -> None:
     for line in p["tf"]:
         con.print(f"  tf {line}")
     path = info["path"]
-    con.print("path: " + (", ".join(f"{t['name']} ({t['type']}, {t['count']})" for t in path["topics"]) or "none"))
+    con.print(
+        "path: "
+        + (", ".join(f"{t['name']} ({t['type']}, {t['count']})" for t in path["topics"]) or "none")
+    )
 
 
 @cli.command("filter")
@@ -109,15 +133,32 @@ def _print_inspect(info: dict[str, Any]) -> None:
 @SOR_K
 @SOR_N
 @SOR_SEM
-@click.option("-o", "--output", type=click.Path(path_type=Path), default=None,
-              help="Output bag (same format as BAG) or .npz; default ./<name>_sor<suffix>.")
+@click.option(
+    "-o",
+    "--output",
+    type=click.Path(path_type=Path),
+    default=None,
+    help="Output bag (same format as BAG) or .npz; default ./<name>_sor<suffix>.",
+)
 @click.option("--record", type=click.Path(path_type=Path), default=None, help="Write a rerun .rrd.")
-@click.option("--json", "json_out", type=click.Path(path_type=Path), default=None, help="Write the summary as JSON.")
+@click.option(
+    "--json",
+    "json_out",
+    type=click.Path(path_type=Path),
+    default=None,
+    help="Write the summary as JSON.",
+)
 @CLOUD_TOPIC
 @user_errors
 def filter_cmd(
-    bag: Path | None, sor_k: int, sor_n: float, sor_semantics: str, output: Path | None,
-    record: Path | None, json_out: Path | None, cloud_topic: str | None,
+    bag: Path | None,
+    sor_k: int,
+    sor_n: float,
+    sor_semantics: str,
+    output: Path | None,
+    record: Path | None,
+    json_out: Path | None,
+    cloud_topic: str | None,
 ) -> None:
     """Statistical outlier removal on every cloud of BAG (default: the bundled mine dataset).
 
@@ -134,12 +175,15 @@ def filter_cmd(
         stem = path.name[: -len(path.suffix)] if path.suffix else path.name
         output = Path(f"{stem}_sor{path.suffix}")
     with open_bag(path) as b, _progress("filter") as update:
-        summary = filter_bag(b, params, output, cloud_topic=cloud_topic, record=record, progress=update)
+        summary = filter_bag(
+            b, params, output, cloud_topic=cloud_topic, record=record, progress=update
+        )
     if json_out is not None:
         write_json(json_out, summary)
     pin, pk = summary["points_in"], summary["points_kept"]
     click.echo(
-        f"{len(summary['scans'])} scans, {pin} points in, {pk} kept ({100 * pk / max(pin, 1):.1f} %), "
+        f"{len(summary['scans'])} scans, {pin} points in, {pk} kept "
+        f"({100 * pk / max(pin, 1):.1f} %), "
         f"{summary['ms_per_scan']:.1f} ms per scan ({summary['backend']}) → {summary['output']}"
     )
     if record is not None:
@@ -154,17 +198,36 @@ def filter_cmd(
 @click.option("--no-filter", is_flag=True, help="Skip SOR.")
 @click.option("--sectors", type=int, default=8, show_default=True)
 @click.option("--stacks", type=int, default=3, show_default=True)
-@click.option("--elevation", type=(float, float), default=(-22.5, 22.5), show_default=True,
-              metavar="MIN MAX", help="Elevation band of the stacks, degrees.")
+@click.option(
+    "--elevation",
+    type=(float, float),
+    default=(-22.5, 22.5),
+    show_default=True,
+    metavar="MIN MAX",
+    help="Elevation band of the stacks, degrees.",
+)
 @click.option("--max-range", type=float, default=20.0, show_default=True, help="Metres.")
-@click.option("-o", "--output", type=click.Path(path_type=Path), required=True, help="OUT.csv or OUT.npz")
+@click.option(
+    "-o", "--output", type=click.Path(path_type=Path), required=True, help="OUT.csv or OUT.npz"
+)
 @CLOUD_TOPIC
-@click.option("--pose-topic", default=None, help="Odometry/PoseStamped/TFMessage topic for the poses.")
+@click.option(
+    "--pose-topic", default=None, help="Odometry/PoseStamped/TFMessage topic for the poses."
+)
 @user_errors
 def features_cmd(
-    bag: Path | None, sor_k: int, sor_n: float, sor_semantics: str, no_filter: bool, sectors: int,
-    stacks: int, elevation: tuple[float, float], max_range: float, output: Path,
-    cloud_topic: str | None, pose_topic: str | None,
+    bag: Path | None,
+    sor_k: int,
+    sor_n: float,
+    sor_semantics: str,
+    no_filter: bool,
+    sectors: int,
+    stacks: int,
+    elevation: tuple[float, float],
+    max_range: float,
+    output: Path,
+    cloud_topic: str | None,
+    pose_topic: str | None,
 ) -> None:
     """The recorded clouds as the body-frame feature stream a policy sees (SPEC §3).
 
@@ -179,9 +242,12 @@ def features_cmd(
     sor = None if no_filter else SorParams(k=sor_k, std_ratio=sor_n, semantics=sor_semantics)
     path = _bag_path(bag)
     with open_bag(path) as b, _progress("features") as update:
-        summary = bag_features(b, params, sor, output, cloud_topic=cloud_topic, pose_topic=pose_topic, progress=update)
+        summary = bag_features(
+            b, params, sor, output, cloud_topic=cloud_topic, pose_topic=pose_topic, progress=update
+        )
     click.echo(
-        f"{summary['scans']} scans → {summary['output']}; body frame: {summary['body_frame_note']}; "
+        f"{summary['scans']} scans → {summary['output']}; "
+        f"body frame: {summary['body_frame_note']}; "
         f"poses: {summary['pose_source']} ({summary['poses_found']} of {summary['scans']})"
     )
 
@@ -192,10 +258,17 @@ def dataset_group() -> None:
 
 
 @dataset_group.command("mine")
-@click.option("-o", "--output", type=click.Path(path_type=Path), default=None,
-              help="Where to write the bag (default: the cache under datasets/).")
+@click.option(
+    "-o",
+    "--output",
+    type=click.Path(path_type=Path),
+    default=None,
+    help="Where to write the bag (default: the cache under datasets/).",
+)
 @click.option("--seed", type=int, default=0, show_default=True)
-@click.option("--duration", type=float, default=None, help="Seconds of flight (default: the whole path).")
+@click.option(
+    "--duration", type=float, default=None, help="Seconds of flight (default: the whole path)."
+)
 @click.option("--force", is_flag=True, help="Regenerate even if the cached bag exists.")
 @user_errors
 def dataset_mine_cmd(output: Path | None, seed: int, duration: float | None, force: bool) -> None:
@@ -205,7 +278,11 @@ def dataset_mine_cmd(output: Path | None, seed: int, duration: float | None, for
     if output is None and duration is None:
         path = bundled_bag(seed=seed, force=force, progress=lambda m: click.echo(m, err=True))
     else:
-        cfg = MineConfig(seed=seed) if duration is None else MineConfig(seed=seed, duration_s=duration)
+        cfg = (
+            MineConfig(seed=seed)
+            if duration is None
+            else MineConfig(seed=seed, duration_s=duration)
+        )
         path = output or Path(f"mine_seed{seed}.bag")
         generate_mine_bag(path, cfg)
     click.echo(f"SYNTHETIC mine flight: {path} ({path.stat().st_size / 1e6:.1f} MB)")

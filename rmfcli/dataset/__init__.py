@@ -1,4 +1,4 @@
-"""The bundled dataset: a SYNTHETIC room-and-pillar mine flight (see ``mine`` and datasets/README.md).
+"""The bundled dataset: a SYNTHETIC room-and-pillar mine flight (``mine``, datasets/README.md).
 
 It is generated on first use into a cache folder — ``datasets/cache/`` of a source checkout,
 else ``~/.cache/rmfcli/datasets`` — or wherever ``RMFCLI_DATA_DIR`` points.

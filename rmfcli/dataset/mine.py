@@ -101,8 +101,13 @@ class MineConfig:
 
 
 def _rough_face(
-    origin: FloatArray, u: FloatArray, v: FloatArray, normal: FloatArray, cell: float,
-    rough: float, rng: np.random.Generator,
+    origin: FloatArray,
+    u: FloatArray,
+    v: FloatArray,
+    normal: FloatArray,
+    cell: float,
+    rough: float,
+    rng: np.random.Generator,
 ) -> tuple[FloatArray, npt.NDArray[np.int32]]:
     """A rectangle origin + a·u + b·v (a, b ∈ [0, 1]) as a grid, displaced along its normal.
 
@@ -114,7 +119,13 @@ def _rough_face(
     taper = np.minimum(1.0, 8.0 * np.minimum.reduce([a, 1 - a, b, 1 - b]))
     disp = rng.normal(0.0, rough, a.shape)
     # Smooth the relief over neighbouring cells so it reads as rock, not as noise.
-    disp = (disp + np.roll(disp, 1, 0) + np.roll(disp, -1, 0) + np.roll(disp, 1, 1) + np.roll(disp, -1, 1)) / 2.2
+    disp = (
+        disp
+        + np.roll(disp, 1, 0)
+        + np.roll(disp, -1, 0)
+        + np.roll(disp, 1, 1)
+        + np.roll(disp, -1, 1)
+    ) / 2.2
     verts = origin + a[..., None] * u + b[..., None] * v + (disp * taper)[..., None] * normal
     idx = np.arange((nu + 1) * (nv + 1)).reshape(nu + 1, nv + 1)
     i0, i1, i2, i3 = idx[:-1, :-1], idx[1:, :-1], idx[1:, 1:], idx[:-1, 1:]
@@ -136,7 +147,9 @@ def mine_mesh(cfg: MineConfig) -> tuple[FloatArray, npt.NDArray[np.int32]]:
     faces: list[tuple[FloatArray, npt.NDArray[np.int32]]] = []
     e = np.eye(3)
     faces.append(_rough_face(np.zeros(3), X * e[0], Y * e[1], e[2], 1.0, r, rng))  # floor, up
-    faces.append(_rough_face(np.array([0, 0, H]), X * e[0], Y * e[1], -e[2], 1.0, 2 * r, rng))  # ceiling
+    faces.append(
+        _rough_face(np.array([0, 0, H]), X * e[0], Y * e[1], -e[2], 1.0, 2 * r, rng)
+    )  # ceiling
     # Outer walls, facing inwards.
     faces.append(_rough_face(np.zeros(3), X * e[0], H * e[2], e[1], 0.5, r, rng))
     faces.append(_rough_face(np.array([0, Y, 0]), X * e[0], H * e[2], -e[1], 0.5, r, rng))
@@ -232,7 +245,9 @@ def flight(cfg: MineConfig, rate_hz: float = 100.0) -> Trajectory:
     pos = np.stack([np.interp(s, path_s, path[:, k]) for k in range(3)], axis=1)
     vel = np.gradient(pos, 1.0 / rate_hz, axis=0)
     acc = np.gradient(vel, 1.0 / rate_hz, axis=0)
-    tangent = np.stack([np.interp(s + 0.5, path_s, path[:, k]) for k in range(2)], axis=1) - pos[:, :2]
+    tangent = (
+        np.stack([np.interp(s + 0.5, path_s, path[:, k]) for k in range(2)], axis=1) - pos[:, :2]
+    )
     yaw = np.unwrap(np.arctan2(tangent[:, 1], tangent[:, 0]))
     g = 9.81
     cy, sy = np.cos(yaw), np.sin(yaw)
@@ -240,7 +255,9 @@ def flight(cfg: MineConfig, rate_hz: float = 100.0) -> Trajectory:
     a_left = -acc[:, 0] * sy + acc[:, 1] * cy
     pitch = np.arctan2(a_fwd, g)
     roll = -np.arctan2(a_left, g)
-    quat = np.stack([quaternion_from_euler(r, p, y) for r, p, y in zip(roll, pitch, yaw, strict=True)])
+    quat = np.stack(
+        [quaternion_from_euler(r, p, y) for r, p, y in zip(roll, pitch, yaw, strict=True)]
+    )
     return Trajectory(t, pos, vel, quat, s, path, path_s)
 
 
@@ -315,7 +332,9 @@ class ScanSimulator:
         R = T_world_sensor[:3, :3]
         origin = T_world_sensor[:3, 3]
         d_world = self.dirs @ R.T
-        t_hit = self._caster.cast(np.broadcast_to(origin, d_world.shape), d_world).astype(np.float64)
+        t_hit = self._caster.cast(np.broadcast_to(origin, d_world.shape), d_world).astype(
+            np.float64
+        )
         n = len(t_hit)
         hit = np.isfinite(t_hit) & (t_hit <= prof.max_range_m)
         t_wall = np.where(hit, t_hit, np.inf)
@@ -354,7 +373,9 @@ class ScanSimulator:
 
 
 def _time(store: Any, ns: int) -> Any:
-    return store.types["builtin_interfaces/msg/Time"](sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
+    return store.types["builtin_interfaces/msg/Time"](
+        sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000
+    )
 
 
 def _messages(cfg: MineConfig, progress: Any = None) -> Iterator[tuple[str, str, int, Any]]:
@@ -382,7 +403,11 @@ def _messages(cfg: MineConfig, progress: Any = None) -> Iterator[tuple[str, str,
             rotation=Quat(x=float(q[0]), y=float(q[1]), z=float(q[2]), w=float(q[3])),
         )
         return T["tf2_msgs/msg/TFMessage"](
-            transforms=[T["geometry_msgs/msg/TransformStamped"](header=header(ns, parent), child_frame_id=child, transform=tr)]
+            transforms=[
+                T["geometry_msgs/msg/TransformStamped"](
+                    header=header(ns, parent), child_frame_id=child, transform=tr
+                )
+            ]
         )
 
     def pose(xyz: Any, q: Any) -> Any:
@@ -397,9 +422,21 @@ def _messages(cfg: MineConfig, progress: Any = None) -> Iterator[tuple[str, str,
     T_base_sensor = make_transform(np.array([0.0, 0.0, 0.0, 1.0]), T_BASE_SENSOR_XYZ)
     rate = 100
     t_ns = START_NS + np.round(traj.t_s * 1e9).astype(np.int64)
-    yield INFO_TOPIC, "std_msgs/msg/String", START_NS, T["std_msgs/msg/String"](data=INFO.format(seed=cfg.seed))
-    yield "/tf_static", "tf2_msgs/msg/TFMessage", START_NS, tfmsg(START_NS, BASE, SENSOR, T_BASE_SENSOR_XYZ, (0, 0, 0, 1))
-    n_scans = int((traj.t_s[-1] - 0.25) * 10)
+    yield (
+        INFO_TOPIC,
+        "std_msgs/msg/String",
+        START_NS,
+        T["std_msgs/msg/String"](data=INFO.format(seed=cfg.seed)),
+    )
+    yield (
+        "/tf_static",
+        "tf2_msgs/msg/TFMessage",
+        START_NS,
+        tfmsg(START_NS, BASE, SENSOR, T_BASE_SENSOR_XYZ, (0, 0, 0, 1)),
+    )
+    n_scans = (
+        int((traj.t_s[-1] - 0.25) * 10) if cfg.duration_s is None else round(cfg.duration_s * 10)
+    )
     scan_idx = 0
     for k in range(len(traj.t_s)):
         ns = int(t_ns[k])
@@ -408,32 +445,62 @@ def _messages(cfg: MineConfig, progress: Any = None) -> Iterator[tuple[str, str,
             yield "/tf", "tf2_msgs/msg/TFMessage", ns, tfmsg(ns, WORLD, BASE, p, q)
             Rt = quaternion_to_matrix(q).T
             vb = Rt @ v
-            twist = T["geometry_msgs/msg/Twist"](linear=Vec(x=float(vb[0]), y=float(vb[1]), z=float(vb[2])), angular=Vec(x=0.0, y=0.0, z=0.0))
+            twist = T["geometry_msgs/msg/Twist"](
+                linear=Vec(x=float(vb[0]), y=float(vb[1]), z=float(vb[2])),
+                angular=Vec(x=0.0, y=0.0, z=0.0),
+            )
             odom = T["nav_msgs/msg/Odometry"](
-                header=header(ns, WORLD), child_frame_id=BASE,
-                pose=T["geometry_msgs/msg/PoseWithCovariance"](pose=pose(p, q), covariance=np.zeros(36)),
-                twist=T["geometry_msgs/msg/TwistWithCovariance"](twist=twist, covariance=np.zeros(36)),
+                header=header(ns, WORLD),
+                child_frame_id=BASE,
+                pose=T["geometry_msgs/msg/PoseWithCovariance"](
+                    pose=pose(p, q), covariance=np.zeros(36)
+                ),
+                twist=T["geometry_msgs/msg/TwistWithCovariance"](
+                    twist=twist, covariance=np.zeros(36)
+                ),
             )
             yield "/odometry", "nav_msgs/msg/Odometry", ns, odom
         if k % (5 * rate) == 0:  # the planner re-plans every 5 s: the next 15 m
             s0 = traj.arclength[k]
             sel = (traj.path_s >= s0) & (traj.path_s <= s0 + 15.0)
             pts = traj.path[sel][::10]
-            poses = [T["geometry_msgs/msg/PoseStamped"](header=header(ns, WORLD), pose=pose(x, (0, 0, 0, 1))) for x in pts]
-            yield "/gbplanner_path", "nav_msgs/msg/Path", ns, T["nav_msgs/msg/Path"](header=header(ns, WORLD), poses=poses)
+            poses = [
+                T["geometry_msgs/msg/PoseStamped"](
+                    header=header(ns, WORLD), pose=pose(x, (0, 0, 0, 1))
+                )
+                for x in pts
+            ]
+            yield (
+                "/gbplanner_path",
+                "nav_msgs/msg/Path",
+                ns,
+                T["nav_msgs/msg/Path"](header=header(ns, WORLD), poses=poses),
+            )
         # Scans at 10 Hz, starting 0.2 s in so that tf brackets every stamp.
         if k >= 20 and (k - 20) % (rate // 10) == 0 and scan_idx < n_scans:
             T_ws = make_transform(traj.quaternion[k], traj.position[k]) @ T_base_sensor
             sc = sim.scan(T_ws, scan_idx)
             layout, data = encode(
-                sc.points, {"intensity": sc.intensity, "ring": sc.ring, "time": sc.time},
+                sc.points,
+                {"intensity": sc.intensity, "ring": sc.ring, "time": sc.time},
                 order=("intensity", "ring", "time"),
             )
-            fields = [T["sensor_msgs/msg/PointField"](name=f.name, offset=f.offset, datatype=f.datatype, count=f.count) for f in layout.fields]
+            fields = [
+                T["sensor_msgs/msg/PointField"](
+                    name=f.name, offset=f.offset, datatype=f.datatype, count=f.count
+                )
+                for f in layout.fields
+            ]
             cloud = T["sensor_msgs/msg/PointCloud2"](
-                header=header(ns, SENSOR), height=1, width=layout.width, fields=fields,
-                is_bigendian=False, point_step=layout.point_step, row_step=layout.row_step,
-                data=np.frombuffer(data, dtype=np.uint8), is_dense=True,
+                header=header(ns, SENSOR),
+                height=1,
+                width=layout.width,
+                fields=fields,
+                is_bigendian=False,
+                point_step=layout.point_step,
+                row_step=layout.row_step,
+                data=np.frombuffer(data, dtype=np.uint8),
+                is_dense=True,
             )
             # The driver publishes a little after the revolution ends.
             yield "/velodyne_points", "sensor_msgs/msg/PointCloud2", ns + 2_000_000, cloud
@@ -454,7 +521,9 @@ def generate_mine_bag(path: Path, cfg: MineConfig | None = None, progress: Any =
     # Messages are generated in time order per source; the scans are published 2 ms late,
     # so sort by log time within a small window to keep the bag in receive order.
     with atomic_path(path) as tmp:
-        write_ros1_bag(tmp, _sorted(_messages(cfg, progress)), latched=("/tf_static", "/rmfcli/dataset_info"))
+        write_ros1_bag(
+            tmp, _sorted(_messages(cfg, progress)), latched=("/tf_static", "/rmfcli/dataset_info")
+        )
     return path
 
 
