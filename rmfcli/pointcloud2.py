@@ -182,9 +182,10 @@ def decode(
         xyz[:, 0] = x
         xyz[:, 1] = y
         xyz[:, 2] = z
-    # A sum is finite only when every coordinate is; the bit test sees -0.0 as 0.
-    valid = np.isfinite(xyz.sum(axis=1, dtype=np.float64))
-    valid &= np.bitwise_or.reduce(xyz.view(np.uint32) & np.uint32(0x7FFFFFFF), axis=1) != 0
+    # One pass: ‖p‖² is finite only when every coordinate is, and 0 only at the origin (and
+    # below 1e-19 m, where float32 squares underflow: no sensor reports such points).
+    r2 = np.einsum("ij,ij->i", xyz, xyz)
+    valid = np.isfinite(r2) & (r2 > 0)
     index = np.flatnonzero(valid).astype(np.int64)
     all_valid = index.size == total
     points = xyz if all_valid else xyz[index]
