@@ -81,11 +81,13 @@ def run_data_benchmarks(repeats: int = 5, scans: int = 4) -> dict[str, Any]:
             cloud_bytes = sum(len(r.data) for r in raws)
 
             def read_all() -> None:
-                with open_bag(bag) as bb:
-                    for _ in bb.clouds(keep_fields=True):
-                        pass
+                for _ in b.clouds(keep_fields=True):
+                    pass
 
+            # Steady state: the bag is open (opening parses the message definitions once,
+            # tens of ms, reported apart).
             t_read = _median_ms(read_all, repeats)
+            t_open = _median_ms(lambda: open_bag(bag).close(), repeats)
             msgs = [b.decode_cloud(r)[1] for r in raws[:5]]
             layouts = [b.decode_cloud(r)[0].layout for r in raws[:5]]
             t_dec = _median_ms(
@@ -96,6 +98,7 @@ def run_data_benchmarks(repeats: int = 5, scans: int = 4) -> dict[str, Any]:
             "bag_mb": round(size / 1e6, 2),
             "clouds": len(raws),
             "read_and_decode_mb_s": round(cloud_bytes / 1e6 / (t_read / 1e3), 1),
+            "open_ms": round(t_open, 1),
             "pointcloud2_decode_mb_s": round(dec_bytes / 1e6 / (t_dec / 1e3), 1),
         }
     clouds = _scans(scans)
@@ -119,7 +122,8 @@ def run_data_benchmarks(repeats: int = 5, scans: int = 4) -> dict[str, Any]:
     rows = [
         "| measure | value |",
         "|---|---|",
-        f"| bag read + PointCloud2 decode (ROS 1, puck-lite) | {d['read_and_decode_mb_s']} MB/s |",
+        f"| bag read + deserialise + decode (ROS 1) | {d['read_and_decode_mb_s']} MB/s |",
+        f"| bag open (index, message definitions) | {d['open_ms']} ms |",
         f"| PointCloud2 decode alone | {d['pointcloud2_decode_mb_s']} MB/s |",
     ]
     for label in ("all_cores", "one_core"):
