@@ -251,12 +251,18 @@ def scatter(layout: Layout, rng: np.random.Generator, count: int, kinds: Sequenc
             x, y = (float(v) for v in rng.uniform(lo, hi))
         x, y = round(x, 2), round(y, 2)
         key, entry, parts = _random_obstacle(rng, kinds, x, y)
+        # Cheap tests first: the centre must be inside and at least the gap from every solid.
+        centre = np.array([[x, y, 0.5], [x, y, 3.0]])
+        if not inside_polygon(centre[:1, :2], region)[0]:
+            continue
+        if signed_distance(centre, layout.solids()).min() < GAP_M:
+            continue
+        if signed_distance(waypoints, parts).min() < WAYPOINT_CLEAR_M:
+            continue
         samples = _surface_samples(parts)
         if not inside_polygon(samples[:, :2], region).all():
             continue
         if signed_distance(samples, layout.solids()).min() < GAP_M:
-            continue
-        if signed_distance(waypoints, parts).min() < WAYPOINT_CLEAR_M:
             continue
         layout.add(key, entry, parts)
         placed += 1
