@@ -158,7 +158,7 @@ def test_check_world_for_worlds_built_in_code() -> None:
     check_world(World("ok", spawn=(0, 0, 1), waypoints=((1, 1, 1),)))
     with pytest.raises(WorldError, match="at least one waypoint"):
         check_world(World("none", spawn=(0, 0, 1)))
-    with pytest.raises(WorldError, match="spawn .* is inside obstacle #0"):
+    with pytest.raises(WorldError, match=r"spawn .* is inside obstacle #0"):
         check_world(World("in", obstacles=(Box((0, 0, 1), (1, 1, 1)),), spawn=(0, 0, 1),
                           waypoints=((3, 3, 1),)))
 
