@@ -47,11 +47,13 @@ def bench_raycasting(repeats: int = 20) -> dict[str, Any]:
         out["rays_per_scan"] = lidar.profile.rays
         directions = lidar.directions_body  # the rays of an unrotated sensor, {w} = {b}
 
-        def scan_all(lidar: Lidar = lidar) -> None:
+        def scan_all(lidar: Lidar = lidar, directions: np.ndarray = directions) -> None:
             for p in poses:
                 lidar.backend.cast(p, directions)
 
-        t = _median_time_s(scan_all, repeats if backend == "open3d" else max(3, repeats // 4)) / len(poses)
+        t = _median_time_s(
+            scan_all, repeats if backend == "open3d" else max(3, repeats // 4)
+        ) / len(poses)
         out["backends"][backend] = {"ms_per_scan": 1e3 * t, "rays_per_s": lidar.profile.rays / t}
         lidar.close()
     o3d, pyb = out["backends"]["open3d"], out["backends"]["pybullet"]
@@ -74,7 +76,9 @@ def bench_features(repeats: int = 200) -> dict[str, Any]:
     for profile in ("os1-64", "puck-lite"):
         d = get_profile(profile).directions_body()
         pts = (d * rng.uniform(0.3, 20.0, (len(d), 1))).astype(np.float32)
-        out[f"cloud_{len(d)}_us"] = 1e6 * _median_time_s(lambda p=pts: pointcloud_features(p, params), repeats // 4)
+        out[f"cloud_{len(d)}_us"] = 1e6 * _median_time_s(
+            lambda p=pts: pointcloud_features(p, params), repeats // 4
+        )
     return out
 
 
@@ -89,7 +93,9 @@ def bench_env(steps: int = 600) -> dict[str, Any]:
         parts = {"physics": 0.0, "lidar": 0.0, "features": 0.0}
         physics, lidar, features = env._physics, env.lidar, env._features
 
-        def timed(name: str, fn: Callable[..., Any]) -> Callable[..., Any]:
+        def timed(
+            name: str, fn: Callable[..., Any], parts: dict[str, float] = parts
+        ) -> Callable[..., Any]:
             def wrapper(*args: Any, **kwargs: Any) -> Any:
                 t0 = time.perf_counter()
                 result = fn(*args, **kwargs)
@@ -205,7 +211,10 @@ def markdown(result: dict[str, Any]) -> str:
 
 
 def write(result: dict[str, Any], json_path: Path, markdown_path: Path | None) -> None:
-    for path, text in ((json_path, json.dumps(result, indent=2)), (markdown_path, markdown(result) if markdown_path else None)):
+    for path, text in (
+        (json_path, json.dumps(result, indent=2)),
+        (markdown_path, markdown(result) if markdown_path else None),
+    ):
         if path is None or text is None:
             continue
         path.parent.mkdir(parents=True, exist_ok=True)

@@ -46,11 +46,11 @@ class PotentialFieldGains:
 
     position: float = 0.8
     max_speed_mps: float = 1.0
-    velocity: float = 1.5
-    influence_m: float = 1.5
-    repulsion: float = 0.5
+    velocity: float = 2.0
+    influence_m: float = 1.0
+    repulsion: float = 0.4
     body_radius_m: float = 0.25
-    tangential: float = 1.0
+    tangential: float = 0.5
 
 
 def attraction_velocity(
@@ -80,7 +80,7 @@ class GoalSeekingController:
         batch = obs.reshape(-1, obs.shape[-1])
         v_des, _ = attraction_velocity(batch[:, 0:3], self.gains)
         accel = np.clip(self.gains.velocity * (v_des + batch[:, 3:6]), -1.0, 1.0).astype(np.float32)
-        return accel.reshape(obs.shape[:-1] + (3,))
+        return accel.reshape((*obs.shape[:-1], 3))
 
 
 class PotentialFieldController:
@@ -123,7 +123,11 @@ class PotentialFieldController:
         tangent = np.stack([-v_rep[:, 1], v_rep[:, 0], np.zeros(len(v_rep))], axis=1)
         side = np.where(np.einsum("ij,ij->i", tangent, error) < 0.0, -1.0, 1.0)[:, None]
         rep_norm = np.linalg.norm(v_rep, axis=1, keepdims=True)
-        opposing = np.clip(-np.einsum("ij,ij->i", v_rep, error)[:, None] / np.maximum(rep_norm * norm, 1e-9), 0.0, 1.0)
+        opposing = np.clip(
+            -np.einsum("ij,ij->i", v_rep, error)[:, None] / np.maximum(rep_norm * norm, 1e-9),
+            0.0,
+            1.0,
+        )
         v_des += v_rep + g.tangential * opposing * side * tangent
         accel = np.clip(g.velocity * (v_des - velocity), -1.0, 1.0).astype(np.float32)
-        return accel.reshape(obs.shape[:-1] + (3,))
+        return accel.reshape((*obs.shape[:-1], 3))

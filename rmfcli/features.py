@@ -61,7 +61,9 @@ class FeatureParams:
                 f"{self.elevation_min_deg}…{self.elevation_max_deg}"
             )
         if not (self.max_range_m > 0 and math.isfinite(self.max_range_m)):
-            raise ConfigError(f"max range must be a positive number of metres, got {self.max_range_m}")
+            raise ConfigError(
+                f"max range must be a positive number of metres, got {self.max_range_m}"
+            )
 
     @property
     def size(self) -> int:
@@ -90,7 +92,9 @@ def _bins(
     band = (dtype(top) - elevation) * dtype(1.0 / band_rad)
     band += dtype(_EDGE_TOLERANCE_BINS)
     # The band is closed at both ends: the bottom edge itself belongs to the last stack.
-    valid = (band >= 0) & (band <= params.stacks + 2 * _EDGE_TOLERANCE_BINS) & ((rho > 0) | (z != 0))
+    valid = (
+        (band >= 0) & (band <= params.stacks + 2 * _EDGE_TOLERANCE_BINS) & ((rho > 0) | (z != 0))
+    )
     stack = np.minimum(np.floor(band, out=band), params.stacks - 1)
     phi = np.arctan2(y, x)
     phi[phi < 0] += dtype(2.0 * math.pi)

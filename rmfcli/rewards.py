@@ -74,7 +74,8 @@ def goal_reached(
 ) -> bool:
     """Whether ‖p_ref − p‖ < δ_r and ‖v‖ < δ_v (the success test of Eq. 6.10)."""
     return bool(
-        np.linalg.norm(goal_error_world) < delta_r_m and np.linalg.norm(velocity_world) < delta_v_mps
+        np.linalg.norm(goal_error_world) < delta_r_m
+        and np.linalg.norm(velocity_world) < delta_v_mps
     )
 
 
@@ -129,7 +130,8 @@ def oa_reward(
     if collision:
         return -k * action_cost(action, params.r) - params.r_collision
     return k * (
-        quadratic_reward(s_odom, action, params.q, params.r) + obstacle_reward(s_pc, params.sigma_stack)
+        quadratic_reward(s_odom, action, params.q, params.r)
+        + obstacle_reward(s_pc, params.sigma_stack)
     )
 
 
@@ -149,4 +151,6 @@ def tracking_reward(
     if collision:
         return -k * action_cost(action, params.r) - params.r_collision
     r_te = tracking_term(s_te, params) if params.tracking_weight else 0.0
-    return k * (quadratic_reward(s_odom, action, params.q, params.r) + params.tracking_weight * r_te)
+    return k * (
+        quadratic_reward(s_odom, action, params.q, params.r) + params.tracking_weight * r_te
+    )

@@ -48,6 +48,7 @@ Point = tuple[float, float]
 
 # --- geometry helpers -----------------------------------------------------------------------
 
+
 def _unit(v: np.ndarray) -> np.ndarray:
     return np.asarray(v / np.linalg.norm(v))
 
@@ -83,8 +84,12 @@ def passage_polygon(centreline: Sequence[Point], widths: Sequence[float]) -> np.
     return np.array(sides[0] + sides[1][::-1])
 
 
-def fork_polygon(trunk: tuple[Point, Point], left_end: Point, right_end: Point,
-                 widths: tuple[float, float, float]) -> np.ndarray:
+def fork_polygon(
+    trunk: tuple[Point, Point],
+    left_end: Point,
+    right_end: Point,
+    widths: tuple[float, float, float],
+) -> np.ndarray:
     """CCW polygon of a Y: a trunk from ``trunk[0]`` to the junction ``trunk[1]``, then two
     branches to ``left_end`` and ``right_end``; ``widths`` = (trunk, left, right)."""
     t0, j = np.asarray(trunk[0], float), np.asarray(trunk[1], float)
@@ -92,17 +97,19 @@ def fork_polygon(trunk: tuple[Point, Point], left_end: Point, right_end: Point,
     wt, wl, wr = (0.5 * w for w in widths)
     dt, dl, dr = _unit(j - t0), _unit(le - j), _unit(re - j)
     nt, nl, nr = _left(dt), _left(dl), _left(dr)
-    return np.array([
-        t0 - wt * nt,
-        _intersect(t0 - wt * nt, dt, j - wr * nr, dr),
-        re - wr * nr,
-        re + wr * nr,
-        _intersect(j + wr * nr, dr, j - wl * nl, dl),  # the crotch between the branches
-        le - wl * nl,
-        le + wl * nl,
-        _intersect(j + wl * nl, dl, t0 + wt * nt, dt),
-        t0 + wt * nt,
-    ])
+    return np.array(
+        [
+            t0 - wt * nt,
+            _intersect(t0 - wt * nt, dt, j - wr * nr, dr),
+            re - wr * nr,
+            re + wr * nr,
+            _intersect(j + wr * nr, dr, j - wl * nl, dl),  # the crotch between the branches
+            le - wl * nl,
+            le + wl * nl,
+            _intersect(j + wl * nl, dl, t0 + wt * nt, dt),
+            t0 + wt * nt,
+        ]
+    )
 
 
 def walls_around(polygon: np.ndarray, height: float) -> list[Box]:
@@ -134,8 +141,13 @@ def walls_around(polygon: np.ndarray, height: float) -> list[Box]:
         length = float(np.linalg.norm(q - p)) + e0 + e1
         mid = 0.5 * (p + q) + 0.5 * (e1 - e0) * d + 0.5 * t * outward
         yaw = math.degrees(math.atan2(d[1], d[0]))
-        boxes.append(Box((float(mid[0]), float(mid[1]), 0.5 * (height - FLOOR_SINK_M)),
-                         (length, t, height + FLOOR_SINK_M), yaw))
+        boxes.append(
+            Box(
+                (float(mid[0]), float(mid[1]), 0.5 * (height - FLOOR_SINK_M)),
+                (length, t, height + FLOOR_SINK_M),
+                yaw,
+            )
+        )
     return boxes
 
 
@@ -178,6 +190,7 @@ def path_length(points: np.ndarray) -> float:
 
 # --- obstacle placement ---------------------------------------------------------------------
 
+
 def _surface_samples(obstacles: Sequence[Obstacle], spacing: float = 0.25) -> np.ndarray:
     """Points on the outline of each obstacle at a few heights, for gap checks."""
     from rmfcli.sim.mesh import obstacle_mesh
@@ -185,8 +198,11 @@ def _surface_samples(obstacles: Sequence[Obstacle], spacing: float = 0.25) -> np
     pts = []
     for o in obstacles:
         v, tri = obstacle_mesh(o)
-        for a, b in {tuple(sorted((int(e[0]), int(e[1])))) for t in tri
-                     for e in ((t[0], t[1]), (t[1], t[2]), (t[2], t[0]))}:
+        for a, b in {
+            tuple(sorted((int(e[0]), int(e[1]))))
+            for t in tri
+            for e in ((t[0], t[1]), (t[1], t[2]), (t[2], t[0]))
+        }:
             k = max(1, math.ceil(np.linalg.norm(v[b] - v[a]) / spacing))
             pts.append(v[a] + (v[b] - v[a]) * np.linspace(0, 1, k + 1)[:, None])
         lo, hi = v[:, 2].min(), v[:, 2].max()
@@ -218,15 +234,15 @@ class Layout:
         self.obstacles.extend(parts)
 
 
-def _random_obstacle(rng: np.random.Generator, kinds: Sequence[str], x: float,
-                     y: float) -> tuple[str, dict[str, Any], tuple[Obstacle, ...]]:
+def _random_obstacle(
+    rng: np.random.Generator, kinds: Sequence[str], x: float, y: float
+) -> tuple[str, dict[str, Any], tuple[Obstacle, ...]]:
     kind = str(rng.choice(list(kinds)))
     yaw = round(float(rng.uniform(0, 180)), 1)
     if kind == "cylinder":
         r = round(float(rng.uniform(0.3, 0.7)), 2)
         cyl = Cylinder((x, y, 0.5 * (TALL_M - FLOOR_SINK_M)), r, TALL_M + FLOOR_SINK_M)
-        return "cylinders", {"center": list(cyl.center), "radius": r,
-                             "height": cyl.height}, (cyl,)
+        return "cylinders", {"center": list(cyl.center), "radius": r, "height": cyl.height}, (cyl,)
     if kind == "box":
         sx, sy = (round(float(rng.uniform(0.8, 2.0)), 2) for _ in range(2))
         box = Box((x, y, 0.5 * (TALL_M - FLOOR_SINK_M)), (sx, sy, TALL_M + FLOOR_SINK_M), yaw)
@@ -234,10 +250,16 @@ def _random_obstacle(rng: np.random.Generator, kinds: Sequence[str], x: float,
     return "shapes", {"type": kind, "position": [x, y], "yaw": yaw}, named_shape(kind, x, y, yaw)
 
 
-def scatter(layout: Layout, rng: np.random.Generator, count: int, kinds: Sequence[str],
-            region: np.ndarray, waypoints: np.ndarray,
-            sampler: Callable[[np.random.Generator], Point] | None = None,
-            max_tries: int = 4000) -> int:
+def scatter(
+    layout: Layout,
+    rng: np.random.Generator,
+    count: int,
+    kinds: Sequence[str],
+    region: np.ndarray,
+    waypoints: np.ndarray,
+    sampler: Callable[[np.random.Generator], Point] | None = None,
+    max_tries: int = 4000,
+) -> int:
     """Place up to ``count`` random obstacles inside ``region`` (N, 2) by the gap rules, kept
     ``WAYPOINT_CLEAR_M`` from ``waypoints`` (M, 3, the spawn included); returns how many."""
     lo, hi = region.min(axis=0), region.max(axis=0)
@@ -271,6 +293,7 @@ def scatter(layout: Layout, rng: np.random.Generator, count: int, kinds: Sequenc
 
 # --- the worlds -----------------------------------------------------------------------------
 
+
 @dataclass
 class Built:
     name: str
@@ -280,8 +303,9 @@ class Built:
     wall_height: float
 
 
-def _z_profile(xy: np.ndarray, lo: float = 3.0, hi: float = 6.0,
-               period: float = 24.0) -> np.ndarray:
+def _z_profile(
+    xy: np.ndarray, lo: float = 3.0, hi: float = 6.0, period: float = 24.0
+) -> np.ndarray:
     """Waypoint heights that swing between ``lo`` and ``hi`` along the path (thesis: z 3–6)."""
     s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(xy, axis=0), axis=1))])
     return np.asarray(0.5 * (lo + hi) - 0.5 * (hi - lo) * np.cos(2 * math.pi * s / period))
@@ -295,10 +319,14 @@ def straight() -> Built:
     poly = passage_polygon(line, widths)
     inner = [(1.5, 0), *line[1:-1], (60.5, -12)]
     wp = resample(inner, 4.0)
-    return Built("straight", "Straight path (thesis Fig. 7.3): ≈ 90 m, 2.5–2.7 m wide, "
-                 "90° corners, no obstacles, z = 3.",
-                 Layout(walls=walls_around(poly, WALL_HEIGHT_LOW_M)),
-                 np.column_stack([wp, np.full(len(wp), 3.0)]), WALL_HEIGHT_LOW_M)
+    return Built(
+        "straight",
+        "Straight path (thesis Fig. 7.3): ≈ 90 m, 2.5–2.7 m wide, "
+        "90° corners, no obstacles, z = 3.",
+        Layout(walls=walls_around(poly, WALL_HEIGHT_LOW_M)),
+        np.column_stack([wp, np.full(len(wp), 3.0)]),
+        WALL_HEIGHT_LOW_M,
+    )
 
 
 def turtle(pieces: Sequence[tuple[float, float]], step: float = 1.0) -> list[Point]:
@@ -322,8 +350,22 @@ def turtle(pieces: Sequence[tuple[float, float]], step: float = 1.0) -> list[Poi
 def twisty() -> Built:
     # Straights and arcs of radius ≥ 3 m (the inner wall is then ≥ 1.6 m from the centre of
     # its bend, so it never folds onto itself), winding left and right; ≈ 70 m.
-    pieces = [(5, 0), (5.5, 90), (3, 0), (8.4, -160), (3, 0), (7.3, 140), (2, 0),
-              (6.3, -90), (4, 0), (5.2, 75), (3, 0), (7.9, -150), (4, 0), (5.5, 75)]
+    pieces = [
+        (5, 0),
+        (5.5, 90),
+        (3, 0),
+        (8.4, -160),
+        (3, 0),
+        (7.3, 140),
+        (2, 0),
+        (6.3, -90),
+        (4, 0),
+        (5.2, 75),
+        (3, 0),
+        (7.9, -150),
+        (4, 0),
+        (5.5, 75),
+    ]
     line = turtle(pieces)
     n = len(line) - 1
     widths = [2.65 + 0.15 * math.sin(2 * math.pi * i / 17.0) for i in range(n)]  # 2.5–2.8 m
@@ -333,14 +375,19 @@ def twisty() -> Built:
     sf = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(full, axis=0), axis=1))])
     u = np.linspace(1.5, sf[-1] - 1.5, math.ceil((sf[-1] - 3.0) / 3.0) + 1)
     wp = np.column_stack([np.interp(u, sf, full[:, 0]), np.interp(u, sf, full[:, 1])])
-    return Built("twisty", "Twisty path (thesis Fig. 7.4): ≈ 70 m winding passage, "
-                 "2.5–2.8 m wide, no obstacles, z = 3.",
-                 Layout(walls=walls_around(poly, WALL_HEIGHT_LOW_M)),
-                 np.column_stack([wp, np.full(len(wp), 3.0)]), WALL_HEIGHT_LOW_M)
+    return Built(
+        "twisty",
+        "Twisty path (thesis Fig. 7.4): ≈ 70 m winding passage, "
+        "2.5–2.8 m wide, no obstacles, z = 3.",
+        Layout(walls=walls_around(poly, WALL_HEIGHT_LOW_M)),
+        np.column_stack([wp, np.full(len(wp), 3.0)]),
+        WALL_HEIGHT_LOW_M,
+    )
 
 
-def _fork(trunk_len: float, branch_len: float,
-          angle_deg: float) -> tuple[Point, Point, Point, Point]:
+def _fork(
+    trunk_len: float, branch_len: float, angle_deg: float
+) -> tuple[Point, Point, Point, Point]:
     a = math.radians(angle_deg)
     j = (0.0, trunk_len)
     left = (-branch_len * math.sin(a), trunk_len + branch_len * math.cos(a))
@@ -348,8 +395,9 @@ def _fork(trunk_len: float, branch_len: float,
     return (0.0, 0.0), j, left, right
 
 
-def fork_waypoints(t0: Point, j: Point, left: Point, right: Point, margin: float,
-                   skip: float, step: float) -> np.ndarray:
+def fork_waypoints(
+    t0: Point, j: Point, left: Point, right: Point, margin: float, skip: float, step: float
+) -> np.ndarray:
     """Waypoints (M, 2) up the trunk and the left branch, back down it, up the right branch,
     back down it and the trunk: each branch flown up and down, the junction crossed three
     times. No waypoint lies within ``skip`` of the junction ``j``: the nearest ones sit at
@@ -365,8 +413,14 @@ def fork_waypoints(t0: Point, j: Point, left: Point, right: Point, margin: float
     trunk_near, trunk_far = arm(t0)
     left_near, left_far = arm(left)
     right_near, right_far = arm(right)
-    legs = [(trunk_far, trunk_near), (left_near, left_far), (left_far, left_near),
-            (right_near, right_far), (right_far, right_near), (trunk_near, trunk_far)]
+    legs = [
+        (trunk_far, trunk_near),
+        (left_near, left_far),
+        (left_far, left_near),
+        (right_near, right_far),
+        (right_far, right_near),
+        (trunk_near, trunk_far),
+    ]
     pts: list[np.ndarray] = []
     for a, b in legs:
         leg = resample([tuple(a), tuple(b)], step)
@@ -381,16 +435,27 @@ def y_path() -> Built:
     t0, j, left, right = _fork(14.0, 12.0, 32.0)
     poly = fork_polygon((t0, j), left, right, (2.6, 2.7, 2.5))
     wp = fork_waypoints(t0, j, left, right, margin=1.5, skip=2.0, step=3.5)
-    return Built("y-path", "Y-path (thesis Fig. 7.5): 2.5–2.8 m wide passage with a fork; "
-                 "the waypoints go up the trunk and the left branch, back down, up the right "
-                 "branch and back down the trunk, never inside the junction; z = 3.",
-                 Layout(walls=walls_around(poly, WALL_HEIGHT_LOW_M)),
-                 np.column_stack([wp, np.full(len(wp), 3.0)]), WALL_HEIGHT_LOW_M)
+    return Built(
+        "y-path",
+        "Y-path (thesis Fig. 7.5): 2.5–2.8 m wide passage with a fork; "
+        "the waypoints go up the trunk and the left branch, back down, up the right "
+        "branch and back down the trunk, never inside the junction; z = 3.",
+        Layout(walls=walls_around(poly, WALL_HEIGHT_LOW_M)),
+        np.column_stack([wp, np.full(len(wp), 3.0)]),
+        WALL_HEIGHT_LOW_M,
+    )
 
 
-def _obstacles_along(layout: Layout, rng: np.random.Generator, poly: np.ndarray,
-                     line: Sequence[Point], count: int, kinds: Sequence[str],
-                     wp: np.ndarray, half_width: float) -> int:
+def _obstacles_along(
+    layout: Layout,
+    rng: np.random.Generator,
+    poly: np.ndarray,
+    line: Sequence[Point],
+    count: int,
+    kinds: Sequence[str],
+    wp: np.ndarray,
+    half_width: float,
+) -> int:
     """Scatter obstacles near the centreline, so that they stand in the way."""
     c = np.asarray(line, dtype=np.float64)
     seg = np.linalg.norm(np.diff(c, axis=0), axis=1)
@@ -416,11 +481,15 @@ def path_obstacles() -> Built:
     wp = np.column_stack([xy, _z_profile(xy, period=20.0)])
     layout = Layout(walls=walls_around(poly, WALL_HEIGHT_HIGH_M))
     rng = np.random.default_rng(741)
-    _obstacles_along(layout, rng, poly, line, 12, ("pillar", "cylinder", "box"), wp,
-                     half_width=2.5)
-    return Built("path-obstacles", "Path with obstacles (thesis Fig. 7.6): ≈ 41 m passage, "
-                 "3.7–8 m wide, pillars, columns and boxes; waypoints at z 3–6.",
-                 layout, wp, WALL_HEIGHT_HIGH_M)
+    _obstacles_along(layout, rng, poly, line, 12, ("pillar", "cylinder", "box"), wp, half_width=2.5)
+    return Built(
+        "path-obstacles",
+        "Path with obstacles (thesis Fig. 7.6): ≈ 41 m passage, "
+        "3.7–8 m wide, pillars, columns and boxes; waypoints at z 3–6.",
+        layout,
+        wp,
+        WALL_HEIGHT_HIGH_M,
+    )
 
 
 def _field_walls(half: float) -> tuple[np.ndarray, list[Box]]:
@@ -436,9 +505,14 @@ def field_obstacles() -> Built:
     layout = Layout(walls=walls)
     rng = np.random.default_rng(777)
     scatter(layout, rng, 45, ("pillar", "pillar", "cylinder"), poly, wp)
-    return Built("field-obstacles", "Large confined field with random pillars (thesis "
-                 "Fig. 7.7): 36 × 36 m inside the walls; waypoints at z 3–6.",
-                 layout, wp, WALL_HEIGHT_HIGH_M)
+    return Built(
+        "field-obstacles",
+        "Large confined field with random pillars (thesis "
+        "Fig. 7.7): 36 × 36 m inside the walls; waypoints at z 3–6.",
+        layout,
+        wp,
+        WALL_HEIGHT_HIGH_M,
+    )
 
 
 def field_shapes() -> Built:
@@ -457,8 +531,9 @@ def field_shapes() -> Built:
     def on_route(kind: str, i: int, yaw: float, wz: float) -> None:
         x, y = round(float(xy[i, 0]), 2), round(float(xy[i, 1]), 2)
         yaw = round((yaw + 180.0) % 360.0 - 180.0, 1)
-        layout.add("shapes", {"type": kind, "position": [x, y], "yaw": yaw},
-                   named_shape(kind, x, y, yaw))
+        layout.add(
+            "shapes", {"type": kind, "position": [x, y], "yaw": yaw}, named_shape(kind, x, y, yaw)
+        )
         z[i] = wz
 
     arches = [4, 17]
@@ -472,10 +547,16 @@ def field_shapes() -> Built:
     wp = np.column_stack([xy, z])
     rng = np.random.default_rng(4242)
     scatter(layout, rng, 26, ("pillar", "t-block", "pyramid", "u-block", "pillar"), poly, wp)
-    return Built("field-shapes", "Large confined field with t-blocks, pyramids, u-blocks and "
-                 "pillars (thesis Fig. 7.8): 36 × 36 m inside the walls; the route flies under "
-                 "two arches (z = 1.5) and over two t-blocks and a pyramid; other waypoints at "
-                 "z 3–6.", layout, np.asarray(wp), WALL_HEIGHT_HIGH_M)
+    return Built(
+        "field-shapes",
+        "Large confined field with t-blocks, pyramids, u-blocks and "
+        "pillars (thesis Fig. 7.8): 36 × 36 m inside the walls; the route flies under "
+        "two arches (z = 1.5) and over two t-blocks and a pyramid; other waypoints at "
+        "z 3–6.",
+        layout,
+        np.asarray(wp),
+        WALL_HEIGHT_HIGH_M,
+    )
 
 
 def y_path_obstacles() -> Built:
@@ -487,11 +568,18 @@ def y_path_obstacles() -> Built:
     rng = np.random.default_rng(5757)
     lines = [[t0, j], [j, left], [j, right]]
     for line, count in zip(lines, (6, 5, 5), strict=True):
-        _obstacles_along(layout, rng, poly, line, count, ("pillar", "cylinder", "box"), wp,
-                         half_width=2.0)
-    return Built("y-path-obstacles", "Y-path with obstacles (thesis Fig. 7.9): 5.6–5.8 m wide "
-                 "fork with pillars, columns and boxes; the tour of y-path, waypoints at "
-                 "z 3–6, none inside the junction.", layout, wp, WALL_HEIGHT_HIGH_M)
+        _obstacles_along(
+            layout, rng, poly, line, count, ("pillar", "cylinder", "box"), wp, half_width=2.0
+        )
+    return Built(
+        "y-path-obstacles",
+        "Y-path with obstacles (thesis Fig. 7.9): 5.6–5.8 m wide "
+        "fork with pillars, columns and boxes; the tour of y-path, waypoints at "
+        "z 3–6, none inside the junction.",
+        layout,
+        wp,
+        WALL_HEIGHT_HIGH_M,
+    )
 
 
 WORLDS: dict[str, Callable[[], Built]] = {
@@ -506,6 +594,7 @@ WORLDS: dict[str, Callable[[], Built]] = {
 
 
 # --- writing --------------------------------------------------------------------------------
+
 
 def _r(x: float, nd: int = 3) -> float:
     v = round(float(x), nd)
@@ -539,8 +628,7 @@ def document(built: Built) -> tuple[dict[str, Any], dict[str, str]]:
     dx, dy = -float(centre[0]), -float(centre[1])
     half = np.maximum(np.abs(lo - centre), np.abs(hi - centre)) + FLOOR_MARGIN_M
     floor = [float(2 * math.ceil(h)) for h in half]
-    walls = [{"center": list(w.center), "size": list(w.size), "yaw": w.yaw_deg}
-             for w in lay.walls]
+    walls = [{"center": list(w.center), "size": list(w.size), "yaw": w.yaw_deg} for w in lay.walls]
     boxes = [_shift_entry("boxes", e, dx, dy) for e in walls + lay.entries.get("boxes", [])]
     doc: dict[str, Any] = {"name": built.name, "floor": {"size": floor}, "boxes": boxes}
     for key in ("cylinders", "pyramids", "shapes"):
@@ -552,11 +640,11 @@ def document(built: Built) -> tuple[dict[str, Any], dict[str, str]]:
     n_walls = len(walls)
     comments = {
         "boxes": f"{n_walls} walls ({WALL_THICKNESS_M} m thick, {built.wall_height:g} m tall, "
-                 f"sunk {FLOOR_SINK_M} m into the floor)"
-                 + (", then the obstacles" if lay.entries.get("boxes") else ""),
+        f"sunk {FLOOR_SINK_M} m into the floor)"
+        + (", then the obstacles" if lay.entries.get("boxes") else ""),
         "spawn": "the RMF starts on the first point of the route",
         "waypoints": f"{len(wp) - 1} waypoints, {path_length(np.asarray(wp)):.1f} m from the "
-                     "spawn to the goal",
+        "spawn to the goal",
     }
     if lay.entries.get("shapes"):
         comments["shapes"] = "named shapes (sizes in docs/worlds.md)"
@@ -565,8 +653,10 @@ def document(built: Built) -> tuple[dict[str, Any], dict[str, str]]:
 
 def render(built: Built) -> str:
     doc, comments = document(built)
-    header = (f"{built.header}\nGenerated by scripts/make_worlds.py; edit that and rerun it "
-              "rather than this file.\nUnits: metres, frame {w}, z up; yaw in degrees.")
+    header = (
+        f"{built.header}\nGenerated by scripts/make_worlds.py; edit that and rerun it "
+        "rather than this file.\nUnits: metres, frame {w}, z up; yaw in degrees."
+    )
     return format_world_yaml(doc, comments, header=_wrap(header))
 
 
@@ -604,12 +694,16 @@ def main(argv: list[str] | None = None) -> int:
         clear_path = _path_clearance(text, name)
         obstacle_free = name in ("straight", "twisty", "y-path")
         if clear_wp < 0.5 or (obstacle_free and clear_path < PATH_CLEAR_M):
-            raise SystemExit(f"{name}: waypoint clearance {clear_wp:.2f} m, "
-                             f"path clearance {clear_path:.2f} m: fix the layout")
-        print(f"{name:17s} {len(world.obstacles):4d} primitives {len(world.waypoints):3d} "
-              f"waypoints  path {steps.sum():5.1f} m  steps {steps.min():.1f}–{steps.max():.1f} m"
-              f"  clearance: waypoints {clear_wp:.2f} m, path {clear_path:.2f} m  "
-              f"({text.count(chr(10))} lines)")
+            raise SystemExit(
+                f"{name}: waypoint clearance {clear_wp:.2f} m, "
+                f"path clearance {clear_path:.2f} m: fix the layout"
+            )
+        print(
+            f"{name:17s} {len(world.obstacles):4d} primitives {len(world.waypoints):3d} "
+            f"waypoints  path {steps.sum():5.1f} m  steps {steps.min():.1f}–{steps.max():.1f} m"
+            f"  clearance: waypoints {clear_wp:.2f} m, path {clear_path:.2f} m  "
+            f"({text.count(chr(10))} lines)"
+        )
         path = out / f"{name}.yaml"
         if args.check:
             if not path.is_file() or path.read_text(encoding="utf-8") != text:

@@ -29,7 +29,7 @@ def test_spaces_and_check_env(env_id: str, kwargs: dict, size: int) -> None:
     check_env(env.unwrapped, warn=False)
     obs, info = env.reset(seed=0)
     assert obs.dtype == np.float32 and obs.shape == (size,)
-    assert INFO_KEYS <= info.keys()
+    assert info.keys() >= INFO_KEYS
     env.close()
 
 
@@ -69,7 +69,9 @@ def test_goal_within_delta_max_and_spawn_free() -> None:
         _, info = env.reset(seed=seed)
         world = env.unwrapped.world
         assert np.linalg.norm(info["goal"] - info["position"]) <= STAGES[4].delta_max_m + 1e-9
-        d = signed_distance(np.stack([info["position"], info["goal"]]), world.obstacles, world.floor_size)
+        d = signed_distance(
+            np.stack([info["position"], info["goal"]]), world.obstacles, world.floor_size
+        )
         assert np.all(d >= 0.5) and info["position"][2] > 0 and info["goal"][2] > 0
     env.close()
 

@@ -42,7 +42,16 @@ def test_single_point_lands_in_its_bin_sector_major() -> None:
 
 @pytest.mark.parametrize(
     ("azimuth_deg", "sector"),
-    [(0.0, 0), (44.999, 0), (45.0, 1), (90.0, 2), (180.0, 4), (359.999, 7), (-0.001, 7), (-45.0, 7)],
+    [
+        (0.0, 0),
+        (44.999, 0),
+        (45.0, 1),
+        (90.0, 2),
+        (180.0, 4),
+        (359.999, 7),
+        (-0.001, 7),
+        (-45.0, 7),
+    ],
 )
 def test_sector_edges_are_half_open(azimuth_deg: float, sector: int) -> None:
     bins = bin_indices(np.array([point(azimuth_deg, 0.0, 2.0)]), P)
@@ -66,7 +75,13 @@ def test_points_outside_the_elevation_band_are_ignored(elevation_deg: float) -> 
 
 def test_minimum_per_bin_clipping_and_nan() -> None:
     pts = np.array(
-        [point(10, 0, 5.0), point(20, 1, 2.0), point(30, -1, 4.0), point(200, 0, 50.0), [np.nan, 0, 0]]
+        [
+            point(10, 0, 5.0),
+            point(20, 1, 2.0),
+            point(30, -1, 4.0),
+            point(200, 0, 50.0),
+            [np.nan, 0, 0],
+        ]
     )
     out = pointcloud_features(pts, P)
     assert out[1] == pytest.approx(2.0)
@@ -75,7 +90,9 @@ def test_minimum_per_bin_clipping_and_nan() -> None:
 
 
 def test_other_layouts_change_the_vector_length_and_bins() -> None:
-    params = FeatureParams(sectors=4, stacks=2, elevation_min_deg=-10, elevation_max_deg=10, max_range_m=5)
+    params = FeatureParams(
+        sectors=4, stacks=2, elevation_min_deg=-10, elevation_max_deg=10, max_range_m=5
+    )
     out = pointcloud_features(np.array([point(100, -5, 1.5), point(300, 5, 7.0)]), params)
     expected = np.full(8, 5.0, dtype=np.float32)
     expected[1 * 2 + 1] = 1.5
@@ -107,8 +124,12 @@ def test_odometry_and_tracking_error_by_hand() -> None:
         [0.5, 2, 2, -0.1, 0.2, 0],
     )
     # Line along x through (0,0,0)–(10,0,0); P = (3, 4, 0) is 4 m from it.
-    assert tracking_error(np.array([3.0, 4, 0]), np.zeros(3), np.array([10.0, 0, 0])) == pytest.approx(4.0)
+    assert tracking_error(
+        np.array([3.0, 4, 0]), np.zeros(3), np.array([10.0, 0, 0])
+    ) == pytest.approx(4.0)
     # Beyond the segment the infinite line still counts.
-    assert tracking_error(np.array([-5.0, 0, 2]), np.zeros(3), np.array([10.0, 0, 0])) == pytest.approx(2.0)
+    assert tracking_error(
+        np.array([-5.0, 0, 2]), np.zeros(3), np.array([10.0, 0, 0])
+    ) == pytest.approx(2.0)
     # Degenerate line: distance to the point.
     assert tracking_error(np.array([3.0, 4, 0]), np.zeros(3), np.zeros(3)) == pytest.approx(5.0)

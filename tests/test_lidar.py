@@ -73,7 +73,9 @@ def test_backends_agree_on_every_training_stage(stage: int) -> None:
         for _ in range(3):
             spawn, _ = random_spawn_goal(world, 4.0, rng)
             yaw = rng.uniform(-0.3, 0.3)
-            rot = np.array([[math.cos(yaw), -math.sin(yaw), 0], [math.sin(yaw), math.cos(yaw), 0], [0, 0, 1]])
+            rot = np.array(
+                [[math.cos(yaw), -math.sin(yaw), 0], [math.sin(yaw), math.cos(yaw), 0], [0, 0, 1]]
+            )
             a, b = o3d.scan(spawn, rot), pyb.scan(spawn, rot)
             agree += int(np.sum(np.isfinite(a) == np.isfinite(b)))
             total += len(a)
@@ -113,7 +115,9 @@ def test_noise_dropout_and_spurious_points_change_the_scan() -> None:
     world = World("wall", obstacles=(Box((3.5, 0.0, 2.0), (1.0, 20.0, 20.0)),), floor_size=None)
     clean = Lidar("os1-64")
     clean.set_world(world)
-    noisy = Lidar("os1-64", noise=LidarNoise(range_std_m=0.02, dropout_prob=0.1, spurious_prob=0.01))
+    noisy = Lidar(
+        "os1-64", noise=LidarNoise(range_std_m=0.02, dropout_prob=0.1, spurious_prob=0.01)
+    )
     noisy.set_world(world)
     origin, rot = np.array([0.0, 0.0, 2.0]), np.eye(3)
     a = clean.scan(origin, rot)
@@ -134,7 +138,9 @@ def test_points_are_in_the_body_frame() -> None:
     lidar = Lidar("puck-lite")
     lidar.set_world(world)
     yaw = math.radians(90)
-    rot = np.array([[math.cos(yaw), -math.sin(yaw), 0], [math.sin(yaw), math.cos(yaw), 0], [0, 0, 1]])
+    rot = np.array(
+        [[math.cos(yaw), -math.sin(yaw), 0], [math.sin(yaw), math.cos(yaw), 0], [0, 0, 1]]
+    )
     pts = lidar.points_body(lidar.scan(np.array([0.0, 0.0, 2.0]), rot))
     # Body x points to world +y, so the wall at world x = 3 is at body y = −3.
     assert len(pts) > 1000

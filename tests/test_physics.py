@@ -21,7 +21,7 @@ def yaw_deg(q_xyzw: np.ndarray) -> float:
 
 def fly(env: RmfEnv, action: tuple[float, float, float], seconds: float) -> list[dict]:
     infos = []
-    for _ in range(int(round(seconds * env.config.decision_hz))):
+    for _ in range(round(seconds * env.config.decision_hz)):
         _, _, terminated, truncated, info = env.step(np.asarray(action, dtype=np.float32))
         infos.append(info)
         if terminated or truncated:
@@ -72,7 +72,11 @@ def test_constant_action_gives_that_acceleration(action: tuple[float, float, flo
 
 
 def test_floor_contact_ends_the_episode_with_collision() -> None:
-    env = RmfEnv(world=World("low", floor_size=(20.0, 20.0), spawn=(0.0, 0.0, 0.6), waypoints=((5.0, 0.0, 1.0),)))
+    env = RmfEnv(
+        world=World(
+            "low", floor_size=(20.0, 20.0), spawn=(0.0, 0.0, 0.6), waypoints=((5.0, 0.0, 1.0),)
+        )
+    )
     env.reset(seed=0)
     infos = fly(env, (0.0, 0.0, -1.0), 5.0)
     assert infos[-1]["collision"] and len(infos) < 50
@@ -81,7 +85,9 @@ def test_floor_contact_ends_the_episode_with_collision() -> None:
 
 def test_obstacle_contact_ends_the_episode_with_collision() -> None:
     wall = Box((2.0, 0.0, 2.0), (0.4, 4.0, 4.0))
-    env = RmfEnv(world=World("wall", obstacles=(wall,), spawn=(0.0, 0.0, 2.0), waypoints=((5.0, 0.0, 2.0),)))
+    env = RmfEnv(
+        world=World("wall", obstacles=(wall,), spawn=(0.0, 0.0, 2.0), waypoints=((5.0, 0.0, 2.0),))
+    )
     env.reset(seed=0)
     infos = fly(env, (1.0, 0.0, 0.0), 5.0)
     last = infos[-1]

@@ -9,8 +9,8 @@ import pytest
 
 from rmfcli.rewards import (
     RewardParams,
-    obstacle_reward,
     oa_reward,
+    obstacle_reward,
     quadratic_reward,
     tracking_reward,
     tracking_term,
@@ -35,9 +35,12 @@ def test_obstacle_reward_eq_6_9_uses_the_sigma_of_each_stack() -> None:
     def g(x: float, s: float) -> float:
         return math.exp(-(x**2) / (2 * s**2)) / (s * math.sqrt(2 * math.pi))
 
-    expected = -(g(0.3, 0.15) + g(0.4, 0.20) + g(0.2, 0.15) + sum(
-        g(20.0, sig[i % 3]) for i in range(24) if i not in (0, 1, 5)
-    ))
+    expected = -(
+        g(0.3, 0.15)
+        + g(0.4, 0.20)
+        + g(0.2, 0.15)
+        + sum(g(20.0, sig[i % 3]) for i in range(24) if i not in (0, 1, 5))
+    )
     assert obstacle_reward(d, sig) == pytest.approx(expected)
     assert obstacle_reward(FAR, sig) == pytest.approx(0.0, abs=1e-12)
 
@@ -47,8 +50,12 @@ def test_oa_reward_branches_eq_6_10() -> None:
     s_odom = np.array([1.0, 0, 0, 0, 0, 0])
     d = FAR.copy()
     d[1] = 0.5
-    assert oa_reward(s_odom, d, A, reached=True, collision=False, params=p) == pytest.approx(10 - ACTION_COST)
-    assert oa_reward(s_odom, d, A, reached=False, collision=True, params=p) == pytest.approx(-10 - ACTION_COST)
+    assert oa_reward(s_odom, d, A, reached=True, collision=False, params=p) == pytest.approx(
+        10 - ACTION_COST
+    )
+    assert oa_reward(s_odom, d, A, reached=False, collision=True, params=p) == pytest.approx(
+        -10 - ACTION_COST
+    )
     other = oa_reward(s_odom, d, A, reached=False, collision=False, params=p)
     assert other == pytest.approx(
         quadratic_reward(s_odom, A, p.q, p.r) + obstacle_reward(d, p.sigma_stack)
@@ -69,10 +76,18 @@ def test_tracking_reward_eq_6_12_and_session_1_without_r_te() -> None:
     s2 = RewardParams(r_outside=0.11, sigma_te=5.0, delta_track_m=1.0, tracking_weight=1.0)
     s1 = RewardParams(tracking_weight=0.0)
     base = quadratic_reward(s_odom, A, s2.q, s2.r)
-    assert tracking_reward(s_odom, np.array([2.0]), A, reached=False, collision=False, params=s2) == pytest.approx(base - 0.11)
-    assert tracking_reward(s_odom, np.array([2.0]), A, reached=False, collision=False, params=s1) == pytest.approx(base)
-    assert tracking_reward(s_odom, np.array([2.0]), A, reached=True, collision=False, params=s2) == pytest.approx(10 - 0.001 - 0.001 - 0.0009 * 0.25)
-    assert tracking_reward(s_odom, np.array([2.0]), A, reached=False, collision=True, params=s2) < -10
+    assert tracking_reward(
+        s_odom, np.array([2.0]), A, reached=False, collision=False, params=s2
+    ) == pytest.approx(base - 0.11)
+    assert tracking_reward(
+        s_odom, np.array([2.0]), A, reached=False, collision=False, params=s1
+    ) == pytest.approx(base)
+    assert tracking_reward(
+        s_odom, np.array([2.0]), A, reached=True, collision=False, params=s2
+    ) == pytest.approx(10 - 0.001 - 0.001 - 0.0009 * 0.25)
+    assert (
+        tracking_reward(s_odom, np.array([2.0]), A, reached=False, collision=True, params=s2) < -10
+    )
 
 
 def test_dense_scale_rescales_the_per_step_terms_only() -> None:
@@ -82,4 +97,6 @@ def test_dense_scale_rescales_the_per_step_terms_only() -> None:
     assert oa_reward(s_odom, FAR, A, reached=False, collision=False, params=p) == pytest.approx(
         0.1 * oa_reward(s_odom, FAR, A, reached=False, collision=False, params=base)
     )
-    assert oa_reward(s_odom, FAR, A, reached=False, collision=True, params=p) == pytest.approx(-100 - 0.1 * ACTION_COST)
+    assert oa_reward(s_odom, FAR, A, reached=False, collision=True, params=p) == pytest.approx(
+        -100 - 0.1 * ACTION_COST
+    )

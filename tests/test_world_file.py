@@ -41,8 +41,15 @@ GOOD = textwrap.dedent("""\
       - [2, 2, 2]
     """)
 
-BUNDLED = ["field-obstacles", "field-shapes", "path-obstacles", "straight", "twisty", "y-path",
-           "y-path-obstacles"]
+BUNDLED = [
+    "field-obstacles",
+    "field-shapes",
+    "path-obstacles",
+    "straight",
+    "twisty",
+    "y-path",
+    "y-path-obstacles",
+]
 
 
 def write(tmp_path: Path, text: str, name: str = "w.yaml") -> Path:
@@ -73,12 +80,24 @@ def test_no_floor_and_no_obstacles_is_fine() -> None:
     [
         # unknown keys, top-level and nested
         ("name: test", "name: test\ncolour: red", 2, "unknown key 'colour'"),
-        ("size: [1, 1, 2], yaw: 30", "size: [1, 1, 2], yaw: 30, mass: 2", 4,
-         "boxes[0]: unknown key 'mass'"),
-        ("floor: {size: [20, 20]}", "floor: {size: [20, 20], friction: 1}", 2,
-         "floor: unknown key 'friction'"),
-        ("type: u-block, position: [0, -5]", "type: u-block, where: [0, -5]", 10,
-         "shapes[0]: unknown key 'where'"),
+        (
+            "size: [1, 1, 2], yaw: 30",
+            "size: [1, 1, 2], yaw: 30, mass: 2",
+            4,
+            "boxes[0]: unknown key 'mass'",
+        ),
+        (
+            "floor: {size: [20, 20]}",
+            "floor: {size: [20, 20], friction: 1}",
+            2,
+            "floor: unknown key 'friction'",
+        ),
+        (
+            "type: u-block, position: [0, -5]",
+            "type: u-block, where: [0, -5]",
+            10,
+            "shapes[0]: unknown key 'where'",
+        ),
         # negative and zero sizes
         ("size: [1, 1, 2]", "size: [1, -1, 2]", 4, "boxes[0].size[1]: must be > 0, got -1"),
         ("radius: 0.5", "radius: 0", 6, "cylinders[0].radius: must be > 0"),
@@ -92,8 +111,12 @@ def test_no_floor_and_no_obstacles_is_fine() -> None:
         ("position: [0, -5]", "position: [0, -5, 1]", 10, "expected 2 numbers, got 3"),
         ("name: test", "name: [1, 2]", 1, "name: expected a non-empty string"),
         ("spawn: [0, 0, 1]", "spawn: [0, 0, .inf]", 11, "spawn[2]: must be finite"),
-        ("boxes:\n  - {center: [3, 0, 1], size: [1, 1, 2], yaw: 30}\n", "boxes: {a: 1}\n", 3,
-         "boxes: expected a list"),
+        (
+            "boxes:\n  - {center: [3, 0, 1], size: [1, 1, 2], yaw: 30}\n",
+            "boxes: {a: 1}\n",
+            3,
+            "boxes: expected a list",
+        ),
         # unknown shape type
         ("type: u-block", "type: arch", 10, "unknown shape type 'arch'; known: pillar, t-block"),
         # spawn inside, touching, or near an obstacle or the floor
@@ -103,8 +126,12 @@ def test_no_floor_and_no_obstacles_is_fine() -> None:
         ("spawn: [0, 0, 1]", "spawn: [0, 0, 0.2]", 11, "0.20 m from the floor"),
         ("spawn: [0, 0, 1]", "spawn: [0, 0, -3]", 11, "below the floor"),
         # waypoints: none, or one inside an obstacle
-        ("waypoints:\n  - [1, 1, 1]\n  - [2, 2, 2]", "waypoints: []", 12,
-         "a world needs at least one waypoint"),
+        (
+            "waypoints:\n  - [1, 1, 1]\n  - [2, 2, 2]",
+            "waypoints: []",
+            12,
+            "a world needs at least one waypoint",
+        ),
         ("[2, 2, 2]", "[3, 0, 1.5]", 14, "waypoints[1] (3, 0, 1.5) is inside boxes[0]"),
         # missing keys and duplicates
         ("spawn: [0, 0, 1]\n", "", 1, "missing key 'spawn'"),
@@ -114,8 +141,9 @@ def test_no_floor_and_no_obstacles_is_fine() -> None:
         ("name: test", "name: [test", 2, "not valid YAML"),
     ],
 )
-def test_rejections_name_file_line_and_reason(tmp_path: Path, old: str, new: str, line: int,
-                                              reason: str) -> None:
+def test_rejections_name_file_line_and_reason(
+    tmp_path: Path, old: str, new: str, line: int, reason: str
+) -> None:
     assert old in GOOD
     path = write(tmp_path, GOOD.replace(old, new, 1))
     with pytest.raises(WorldError) as info:
@@ -143,11 +171,17 @@ def test_missing_file_and_unknown_name(tmp_path: Path) -> None:
 
 
 def test_round_trip(tmp_path: Path) -> None:
-    world = World("rt", obstacles=(Box((1.5, 0.25, 1.0), (1.0, 2.0, 2.0), 12.5),
-                                   Cylinder((-3.0, 1.0, 2.0), 0.3, 4.0),
-                                   Pyramid((0.0, 5.0, 0.0), 3.0, 2.5, 1.0 / 3.0)),
-                  floor_size=(30.0, 20.0), spawn=(0.0, 0.0, 1.1),
-                  waypoints=((1.0, 2.0, 3.0), (0.1, 0.2, 0.3)))
+    world = World(
+        "rt",
+        obstacles=(
+            Box((1.5, 0.25, 1.0), (1.0, 2.0, 2.0), 12.5),
+            Cylinder((-3.0, 1.0, 2.0), 0.3, 4.0),
+            Pyramid((0.0, 5.0, 0.0), 3.0, 2.5, 1.0 / 3.0),
+        ),
+        floor_size=(30.0, 20.0),
+        spawn=(0.0, 0.0, 1.1),
+        waypoints=((1.0, 2.0, 3.0), (0.1, 0.2, 0.3)),
+    )
     assert parse_world(dump_world(world)) == world
     save_world(world, tmp_path / "rt.yaml")
     assert load_world(tmp_path / "rt.yaml") == world
@@ -159,8 +193,14 @@ def test_check_world_for_worlds_built_in_code() -> None:
     with pytest.raises(WorldError, match="at least one waypoint"):
         check_world(World("none", spawn=(0, 0, 1)))
     with pytest.raises(WorldError, match=r"spawn .* is inside obstacle #0"):
-        check_world(World("in", obstacles=(Box((0, 0, 1), (1, 1, 1)),), spawn=(0, 0, 1),
-                          waypoints=((3, 3, 1),)))
+        check_world(
+            World(
+                "in",
+                obstacles=(Box((0, 0, 1), (1, 1, 1)),),
+                spawn=(0, 0, 1),
+                waypoints=((3, 3, 1),),
+            )
+        )
 
 
 def test_bundled_worlds_are_the_seven() -> None:
@@ -190,11 +230,17 @@ def test_bundled_world_is_valid(name: str) -> None:
 
 @pytest.mark.parametrize(
     ("name", "length", "width"),
-    [("straight", 90.0, (2.5, 2.7)), ("twisty", 70.0, (2.5, 2.8)), ("y-path", None, (2.5, 2.8)),
-     ("path-obstacles", 41.0, (3.7, 8.0)), ("y-path-obstacles", None, (5.6, 5.8))],
+    [
+        ("straight", 90.0, (2.5, 2.7)),
+        ("twisty", 70.0, (2.5, 2.8)),
+        ("y-path", None, (2.5, 2.8)),
+        ("path-obstacles", 41.0, (3.7, 8.0)),
+        ("y-path-obstacles", None, (5.6, 5.8)),
+    ],
 )
-def test_passage_sizes_match_the_thesis(name: str, length: float | None,
-                                        width: tuple[float, float]) -> None:
+def test_passage_sizes_match_the_thesis(
+    name: str, length: float | None, width: tuple[float, float]
+) -> None:
     world = load_world(name)
     points = np.vstack([np.asarray(world.spawn)[None], world.waypoint_array()])
     route = float(np.linalg.norm(np.diff(points, axis=0), axis=1).sum())
@@ -203,8 +249,11 @@ def test_passage_sizes_match_the_thesis(name: str, length: float | None,
         assert length * 0.9 <= route + 3.0 <= length * 1.1
     # Along the route, the gap between the walls (twice the clearance at a waypoint on the
     # centreline, measured to the walls only) lies within the thesis' width range.
-    walls = tuple(o for o in world.obstacles if isinstance(o, Box) and o.size[2] >= 8.0
-                  and o.size[1] == pytest.approx(0.3))
+    walls = tuple(
+        o
+        for o in world.obstacles
+        if isinstance(o, Box) and o.size[2] >= 8.0 and o.size[1] == pytest.approx(0.3)
+    )
     from rmfcli.sim.clearance import signed_distance
 
     flat = points.copy()
@@ -225,6 +274,7 @@ def test_make_worlds_is_up_to_date() -> None:
 
 
 # --- the CLI -------------------------------------------------------------------------------
+
 
 def test_cli_lists_the_worlds() -> None:
     result = CliRunner().invoke(cli, ["worlds"])
@@ -264,8 +314,9 @@ def test_cli_show_json(tmp_path: Path) -> None:
         ("type: u-block", "type: arch", "unknown shape type"),
     ],
 )
-def test_cli_show_bad_file_is_one_line_and_exit_2(tmp_path: Path, old: str, new: str,
-                                                  reason: str) -> None:
+def test_cli_show_bad_file_is_one_line_and_exit_2(
+    tmp_path: Path, old: str, new: str, reason: str
+) -> None:
     path = write(tmp_path, GOOD.replace(old, new, 1))
     result = CliRunner().invoke(cli, ["worlds", "show", str(path)])
     assert result.exit_code == 2

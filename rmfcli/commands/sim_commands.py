@@ -10,9 +10,17 @@ from rmfcli.cli import cli, user_errors
 
 
 @cli.command()
-@click.option("--world", default="straight", show_default=True, help="Bundled world name or YAML file.")
-@click.option("--record", "record_path", type=click.Path(dir_okay=False, path_type=Path),
-              default=Path("demo.rrd"), show_default=True, help="The rerun recording to write.")
+@click.option(
+    "--world", default="straight", show_default=True, help="Bundled world name or YAML file."
+)
+@click.option(
+    "--record",
+    "record_path",
+    type=click.Path(dir_okay=False, path_type=Path),
+    default=Path("demo.rrd"),
+    show_default=True,
+    help="The rerun recording to write.",
+)
 @click.option("--seed", type=int, default=0, show_default=True)
 @user_errors
 def demo(world: str, record_path: Path, seed: int) -> None:
@@ -34,13 +42,16 @@ def demo(world: str, record_path: Path, seed: int) -> None:
         recorder.log_world_mesh(*world_mesh(world_obj))
         recorder.log_waypoints(world_obj.waypoint_array())
         recorder.log_reference_path(np.vstack([world_obj.spawn, world_obj.waypoint_array()]))
-        result = fly_episode(env, PotentialFieldController(env.config.features), seed=seed,
-                             recorder=recorder)
+        result = fly_episode(
+            env, PotentialFieldController(env.config.features), seed=seed, recorder=recorder
+        )
         ok = True
     finally:
         recorder.close(ok=ok)
         env.close()
-    outcome = "reached the goal" if result.success else ("collided" if result.collision else "timed out")
+    outcome = (
+        "reached the goal" if result.success else ("collided" if result.collision else "timed out")
+    )
     click.echo(
         f"potential field in {world}: {outcome}; waypoints {result.waypoints_reached}/"
         f"{result.waypoints_total}, {result.time_s:.1f} s, path {result.path_length_m:.1f} m, "
@@ -50,10 +61,20 @@ def demo(world: str, record_path: Path, seed: int) -> None:
 
 
 @cli.command()
-@click.option("--out", "json_path", type=click.Path(dir_okay=False, path_type=Path),
-              default=Path("docs/benchmarks.json"), show_default=True)
-@click.option("--markdown", "markdown_path", type=click.Path(dir_okay=False, path_type=Path),
-              default=Path("docs/benchmarks.md"), show_default=True)
+@click.option(
+    "--out",
+    "json_path",
+    type=click.Path(dir_okay=False, path_type=Path),
+    default=Path("docs/benchmarks.json"),
+    show_default=True,
+)
+@click.option(
+    "--markdown",
+    "markdown_path",
+    type=click.Path(dir_okay=False, path_type=Path),
+    default=Path("docs/benchmarks.md"),
+    show_default=True,
+)
 @click.option("--quick", is_flag=True, help="Fewer repeats (for a smoke test).")
 @user_errors
 def bench(json_path: Path, markdown_path: Path, quick: bool) -> None:

@@ -18,34 +18,94 @@ def _positive(ctx: click.Context, param: click.Parameter, value: int | None) -> 
 
 
 @cli.command()
-@click.option("--stage", default="1", show_default=True, type=click.Choice(["1", "2", "3", "4", "all"]),
-              help="Obstacle-avoidance stage; `all` runs 1→4 carrying the weights over.")
-@click.option("--controller", default="oa", show_default=True, type=click.Choice(["oa", "tracking"]),
-              help="oa: obstacle avoidance (30 observations); tracking: the tracking controller (7).")
-@click.option("--session", default=None, type=click.Choice(["1", "2", "all"]),
-              help="Tracking session (with --controller tracking); default all.")
-@click.option("--preset", default="default", show_default=True, type=click.Choice(["default", "thesis"]))
+@click.option(
+    "--stage",
+    default="1",
+    show_default=True,
+    type=click.Choice(["1", "2", "3", "4", "all"]),
+    help="Obstacle-avoidance stage; `all` runs 1→4 carrying the weights over.",
+)
+@click.option(
+    "--controller",
+    default="oa",
+    show_default=True,
+    type=click.Choice(["oa", "tracking"]),
+    help="oa: obstacle avoidance (30 observations); tracking: the tracking controller (7).",
+)
+@click.option(
+    "--session",
+    default=None,
+    type=click.Choice(["1", "2", "all"]),
+    help="Tracking session (with --controller tracking); default all.",
+)
+@click.option(
+    "--preset", default="default", show_default=True, type=click.Choice(["default", "thesis"])
+)
 @click.option("--steps", type=int, default=None, callback=_positive, help="RL steps per stage.")
-@click.option("--epochs", type=int, default=None, callback=_positive, help="Epochs of 2,000 steps per stage.")
+@click.option(
+    "--epochs", type=int, default=None, callback=_positive, help="Epochs of 2,000 steps per stage."
+)
 @click.option("--seed", type=int, default=0, show_default=True)
-@click.option("--num-envs", type=int, default=None, callback=_positive, help="Parallel environments (subprocesses).")
-@click.option("--demo-steps", type=int, default=None, help="Expert transitions per stage (default preset).")
-@click.option("--eval-episodes", type=int, default=None, help="Evaluation episodes after each stage (default 100).")
-@click.option("--keep-buffer/--no-keep-buffer", default=None, help="Carry the replay buffer across stages.")
-@click.option("--init", "init_policy", type=click.Path(path_type=Path), default=None,
-              help="Start from this policy file's actor.")
-@click.option("--out", type=click.Path(file_okay=False, path_type=Path), default=None,
-              help="Run folder (default runs/<controller>-<preset>-<time>).")
-@click.option("--resume", type=click.Path(file_okay=False, path_type=Path), default=None,
-              help="Continue a killed run from its last checkpoint.")
-@click.option("--print-config", is_flag=True, help="Print the fully resolved configuration as YAML and exit.")
+@click.option(
+    "--num-envs",
+    type=int,
+    default=None,
+    callback=_positive,
+    help="Parallel environments (subprocesses).",
+)
+@click.option(
+    "--demo-steps", type=int, default=None, help="Expert transitions per stage (default preset)."
+)
+@click.option(
+    "--eval-episodes",
+    type=int,
+    default=None,
+    help="Evaluation episodes after each stage (default 100).",
+)
+@click.option(
+    "--keep-buffer/--no-keep-buffer", default=None, help="Carry the replay buffer across stages."
+)
+@click.option(
+    "--init",
+    "init_policy",
+    type=click.Path(path_type=Path),
+    default=None,
+    help="Start from this policy file's actor.",
+)
+@click.option(
+    "--out",
+    type=click.Path(file_okay=False, path_type=Path),
+    default=None,
+    help="Run folder (default runs/<controller>-<preset>-<time>).",
+)
+@click.option(
+    "--resume",
+    type=click.Path(file_okay=False, path_type=Path),
+    default=None,
+    help="Continue a killed run from its last checkpoint.",
+)
+@click.option(
+    "--print-config", is_flag=True, help="Print the fully resolved configuration as YAML and exit."
+)
 @click.option("--no-progress", is_flag=True, help="No progress bar.")
 @user_errors
 def train(
-    stage: str, controller: str, session: str | None, preset: str, steps: int | None, epochs: int | None,
-    seed: int, num_envs: int | None, demo_steps: int | None, eval_episodes: int | None,
-    keep_buffer: bool | None, init_policy: Path | None, out: Path | None, resume: Path | None,
-    print_config: bool, no_progress: bool,
+    stage: str,
+    controller: str,
+    session: str | None,
+    preset: str,
+    steps: int | None,
+    epochs: int | None,
+    seed: int,
+    num_envs: int | None,
+    demo_steps: int | None,
+    eval_episodes: int | None,
+    keep_buffer: bool | None,
+    init_policy: Path | None,
+    out: Path | None,
+    resume: Path | None,
+    print_config: bool,
+    no_progress: bool,
 ) -> None:
     """Train a controller in the simulator through the curriculum (SPEC §5–6)."""
     import yaml
@@ -55,14 +115,18 @@ def train(
     from rmfcli.rl.train import train as run_training
 
     if resume is not None:
-        results = run_training(None, resume, resume=True, log=click.echo, show_progress=not no_progress)
+        results = run_training(
+            None, resume, resume=True, log=click.echo, show_progress=not no_progress
+        )
         _summary(results, resume)
         return
     if steps is not None and epochs is not None:
         raise ConfigError("give --steps or --epochs, not both")
     if controller == "oa":
         if session is not None:
-            raise ConfigError("--session is for --controller tracking; use --stage for obstacle avoidance")
+            raise ConfigError(
+                "--session is for --controller tracking; use --stage for obstacle avoidance"
+            )
         stages = (1, 2, 3, 4) if stage == "all" else (int(stage),)
     else:
         stages = (1, 2) if session in (None, "all") else (int(session),)
@@ -71,9 +135,14 @@ def train(
     from rmfcli.rl.config import preset_config
 
     cfg = preset_config(
-        preset, controller, stages,  # type: ignore[arg-type]
-        steps=epochs * 2000 if epochs is not None else steps, seed=seed, num_envs=num_envs,
-        eval_episodes=eval_episodes, keep_buffer=keep_buffer,
+        preset,
+        controller,
+        stages,  # type: ignore[arg-type]
+        steps=epochs * 2000 if epochs is not None else steps,
+        seed=seed,
+        num_envs=num_envs,
+        eval_episodes=eval_episodes,
+        keep_buffer=keep_buffer,
     )
     if demo_steps is not None:
         if demo_steps < 0:
@@ -84,7 +153,9 @@ def train(
         return
     out = out or Path("runs") / f"{controller}-{preset}-{time.strftime('%Y%m%d-%H%M%S')}"
     click.echo(f"training into {out} (resume with: rmfcli train --resume {out})")
-    results = run_training(cfg, out, init_policy=init_policy, log=click.echo, show_progress=not no_progress)
+    results = run_training(
+        cfg, out, init_policy=init_policy, log=click.echo, show_progress=not no_progress
+    )
     _summary(results, out)
 
 
@@ -92,8 +163,10 @@ def _summary(results: list, out: Path) -> None:
     for r in results:
         ev = r.evaluation
         if "success_rate" in ev:
-            click.echo(f"stage {r.stage}: success {ev['success_rate']:.0%}, collisions {ev['collision_rate']:.0%} "
-                       f"over {ev['episodes']} episodes → {r.policy_path}")
+            click.echo(
+                f"stage {r.stage}: success {ev['success_rate']:.0%}, collisions {ev['collision_rate']:.0%} "
+                f"over {ev['episodes']} episodes → {r.policy_path}"
+            )
     click.echo(f"policy: {out / 'policy.pt'}; learning curves: {out / 'curves.png'}")
 
 
@@ -118,9 +191,13 @@ def policy_info(path: Path, as_json: bool) -> None:
     f = meta["features"]
     click.echo(f"{path}: {meta['task']} controller, {meta['observation_size']} observations")
     click.echo(f"  observation  {' + '.join(meta['observation_layout'])}")
-    click.echo(f"  features     {f['sectors']} sectors × {f['stacks']} stacks, elevation "
-               f"{f['elevation_min_deg']}…{f['elevation_max_deg']}°, max range {f['max_range_m']} m")
+    click.echo(
+        f"  features     {f['sectors']} sectors × {f['stacks']} stacks, elevation "
+        f"{f['elevation_min_deg']}…{f['elevation_max_deg']}°, max range {f['max_range_m']} m"
+    )
     click.echo(f"  LiDAR        {meta['lidar_profile']}, decisions at {meta['decision_hz']} Hz")
     click.echo(f"  action       [-1, 1]³ × {meta['action_scale_mps2']} m/s², world frame")
-    click.echo(f"  training     preset {meta['preset']}, stage {meta['stage']}, {meta['steps']} steps, seed {meta['seed']}")
+    click.echo(
+        f"  training     preset {meta['preset']}, stage {meta['stage']}, {meta['steps']} steps, seed {meta['seed']}"
+    )
     click.echo("  versions     " + ", ".join(f"{k} {v}" for k, v in meta["versions"].items()))

@@ -43,8 +43,10 @@ def world_summary(world: World) -> dict[str, Any]:
         "waypoint_z_m": [float(pts[1:, 2].min()), float(pts[1:, 2].max())],
         "spawn_clearance_m": round(float(clearance[0]), 3),
         "min_waypoint_clearance_m": round(float(clearance[1:].min()), 3),
-        "extent_m": {"min": [round(float(v), 3) for v in lo],
-                     "max": [round(float(v), 3) for v in hi]},
+        "extent_m": {
+            "min": [round(float(v), 3) for v in lo],
+            "max": [round(float(v), 3) for v in hi],
+        },
     }
 
 
@@ -65,21 +67,36 @@ def worlds_group(ctx: click.Context) -> None:
     from rmfcli.sim.world_file import bundled_worlds, load_world
 
     table = Table(title="bundled worlds", title_justify="left")
-    for col, justify in (("name", "left"), ("primitives", "right"), ("waypoints", "right"),
-                         ("route [m]", "right"), ("floor [m]", "right")):
+    for col, justify in (
+        ("name", "left"),
+        ("primitives", "right"),
+        ("waypoints", "right"),
+        ("route [m]", "right"),
+        ("floor [m]", "right"),
+    ):
         table.add_column(col, justify=justify)  # type: ignore[arg-type]
     for name in bundled_worlds():
         world = load_world(name)
         floor = "—" if world.floor_size is None else "{:g} × {:g}".format(*world.floor_size)
-        table.add_row(name, str(len(world.obstacles)), str(len(world.waypoints)),
-                      f"{route_length_m(world):.1f}", floor)
+        table.add_row(
+            name,
+            str(len(world.obstacles)),
+            str(len(world.waypoints)),
+            f"{route_length_m(world):.1f}",
+            floor,
+        )
     Console().print(table)
 
 
 @worlds_group.command("show")
 @click.argument("world")
-@click.option("--plot", "plot_path", type=click.Path(dir_okay=False, path_type=Path),
-              default=None, help="Also save a top view of the world as this PNG.")
+@click.option(
+    "--plot",
+    "plot_path",
+    type=click.Path(dir_okay=False, path_type=Path),
+    default=None,
+    help="Also save a top view of the world as this PNG.",
+)
 @click.option("--json", "as_json", is_flag=True, help="Print JSON instead of a table.")
 @user_errors
 def show_cmd(world: str, plot_path: Path | None, as_json: bool) -> None:
@@ -113,17 +130,27 @@ def show_cmd(world: str, plot_path: Path | None, as_json: bool) -> None:
     plural = {"box": "boxes", "cylinder": "cylinders", "pyramid": "pyramids"}
     kinds = ", ".join(f"{n} {plural[k] if n != 1 else k}" for k, n in obstacles.items())
     table.add_row("obstacles", f"{len(w.obstacles)} primitives" + (f" ({kinds})" if kinds else ""))
-    table.add_row("floor", "none" if w.floor_size is None
-                  else "{:g} × {:g} m at z = 0".format(*w.floor_size))
-    table.add_row("spawn", "({:g}, {:g}, {:g}) m".format(*w.spawn)
-                  + f", {summary['spawn_clearance_m']:.2f} m from the nearest solid")
-    table.add_row("waypoints", f"{summary['waypoints']}, z {summary['waypoint_z_m'][0]:g}–"
-                  f"{summary['waypoint_z_m'][1]:g} m, nearest solid "
-                  f"{summary['min_waypoint_clearance_m']:.2f} m")
+    table.add_row(
+        "floor", "none" if w.floor_size is None else "{:g} × {:g} m at z = 0".format(*w.floor_size)
+    )
+    table.add_row(
+        "spawn",
+        "({:g}, {:g}, {:g}) m".format(*w.spawn)
+        + f", {summary['spawn_clearance_m']:.2f} m from the nearest solid",
+    )
+    table.add_row(
+        "waypoints",
+        f"{summary['waypoints']}, z {summary['waypoint_z_m'][0]:g}–"
+        f"{summary['waypoint_z_m'][1]:g} m, nearest solid "
+        f"{summary['min_waypoint_clearance_m']:.2f} m",
+    )
     table.add_row("route", f"{summary['route_length_m']:.1f} m (spawn → goal, straight legs)")
     lo, hi = summary["extent_m"]["min"], summary["extent_m"]["max"]
-    table.add_row("extent", ", ".join(f"{axis} {a:.1f}…{b:.1f}" for axis, a, b
-                                      in zip("xyz", lo, hi, strict=True)) + " m")
+    table.add_row(
+        "extent",
+        ", ".join(f"{axis} {a:.1f}…{b:.1f}" for axis, a, b in zip("xyz", lo, hi, strict=True))
+        + " m",
+    )
     if plot_path is not None:
         table.add_row("plot", str(plot_path))
     Console().print(table)

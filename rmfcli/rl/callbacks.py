@@ -16,8 +16,16 @@ from stable_baselines3.common.callbacks import BaseCallback
 from rmfcli.rl.config import EPOCH_STEPS
 
 EPOCH_FIELDS = [
-    "stage", "epoch", "step", "episodes", "mean_reward", "success_rate", "collision_rate",
-    "actor_loss", "critic_loss", "steps_per_s",
+    "stage",
+    "epoch",
+    "step",
+    "episodes",
+    "mean_reward",
+    "success_rate",
+    "collision_rate",
+    "actor_loss",
+    "critic_loss",
+    "steps_per_s",
 ]
 
 
@@ -33,7 +41,14 @@ class EpochStats(BaseCallback):
         show_progress: draw the bar (off in tests and CI logs).
     """
 
-    def __init__(self, csv_path: Path, stage: int, stage_start: int, stage_steps: int, show_progress: bool = True) -> None:
+    def __init__(
+        self,
+        csv_path: Path,
+        stage: int,
+        stage_start: int,
+        stage_steps: int,
+        show_progress: bool = True,
+    ) -> None:
         super().__init__()
         self.csv_path = csv_path
         self.stage = stage
@@ -53,25 +68,44 @@ class EpochStats(BaseCallback):
         self._epoch_step0 = self.num_timesteps
         self._epoch_t0 = time.perf_counter()
         if self.show_progress:
-            from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
+            from rich.progress import (
+                BarColumn,
+                MofNCompleteColumn,
+                Progress,
+                TextColumn,
+                TimeRemainingColumn,
+            )
 
             self._progress = Progress(
-                TextColumn(f"stage {self.stage}"), BarColumn(), MofNCompleteColumn(),
-                TextColumn("{task.fields[rate]:>6.0f} steps/s"), TextColumn("R {task.fields[reward]:>8.2f}"),
-                TextColumn("success {task.fields[success]:>4.0%}"), TextColumn("collision {task.fields[collision]:>4.0%}"),
+                TextColumn(f"stage {self.stage}"),
+                BarColumn(),
+                MofNCompleteColumn(),
+                TextColumn("{task.fields[rate]:>6.0f} steps/s"),
+                TextColumn("R {task.fields[reward]:>8.2f}"),
+                TextColumn("success {task.fields[success]:>4.0%}"),
+                TextColumn("collision {task.fields[collision]:>4.0%}"),
                 TimeRemainingColumn(),
             )
             self._progress.start()
             self._task = self._progress.add_task(
-                "train", total=self.stage_steps, completed=self.num_timesteps - self.stage_start,
-                rate=0.0, reward=0.0, success=0.0, collision=0.0,
+                "train",
+                total=self.stage_steps,
+                completed=self.num_timesteps - self.stage_start,
+                rate=0.0,
+                reward=0.0,
+                success=0.0,
+                collision=0.0,
             )
 
     def _on_step(self) -> bool:
         for info in self.locals.get("infos", []):
             episode = info.get("episode")
             if episode is not None:
-                row = (float(episode["r"]), bool(info.get("is_success")), bool(info.get("collision")))
+                row = (
+                    float(episode["r"]),
+                    bool(info.get("is_success")),
+                    bool(info.get("collision")),
+                )
                 self._recent.append(row)
                 self._rewards.append(row[0])
                 self._success.append(row[1])

@@ -163,7 +163,9 @@ def _build(cls: type, data: dict[str, Any], where: str) -> Any:
     known = {f.name for f in fields(cls)}
     unknown = set(data) - known
     if unknown:
-        raise ConfigError(f"unknown key(s) {', '.join(sorted(unknown))} in {where}; known: {', '.join(sorted(known))}")
+        raise ConfigError(
+            f"unknown key(s) {', '.join(sorted(unknown))} in {where}; known: {', '.join(sorted(known))}"
+        )
     return cls(**data)
 
 
@@ -180,11 +182,15 @@ def config_from_dict(data: dict[str, Any]) -> TrainConfig:
     if "stages" in data:
         data["stages"] = tuple(data["stages"])
     if "steps_per_stage" in data:
-        data["steps_per_stage"] = {int(k): int(v) for k, v in (data["steps_per_stage"] or {}).items()}
+        data["steps_per_stage"] = {
+            int(k): int(v) for k, v in (data["steps_per_stage"] or {}).items()
+        }
     return _build(TrainConfig, data, "the config")  # type: ignore[no-any-return]
 
 
-def preset_config(preset: str, controller: Controller, stages: tuple[int, ...], **overrides: Any) -> TrainConfig:
+def preset_config(
+    preset: str, controller: Controller, stages: tuple[int, ...], **overrides: Any
+) -> TrainConfig:
     """The resolved configuration of ``preset`` for ``controller`` and ``stages``."""
     if preset == "thesis":
         base = TrainConfig(
@@ -212,8 +218,14 @@ def preset_config(preset: str, controller: Controller, stages: tuple[int, ...], 
             keep_buffer=False,
         )
     elif preset == "default":
-        budget = {1: 20_000, 2: 30_000, 3: 30_000, 4: 30_000} if controller == "oa" else {1: 20_000, 2: 20_000}
-        base = TrainConfig(preset="default", controller=controller, stages=stages, steps_per_stage=budget)
+        budget = (
+            {1: 20_000, 2: 30_000, 3: 30_000, 4: 30_000}
+            if controller == "oa"
+            else {1: 20_000, 2: 20_000}
+        )
+        base = TrainConfig(
+            preset="default", controller=controller, stages=stages, steps_per_stage=budget
+        )
     else:
         raise ConfigError(f"unknown preset {preset!r}; presets are default, thesis")
     try:

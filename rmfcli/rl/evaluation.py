@@ -17,7 +17,10 @@ def evaluate(controller: Any, env_cfg: EnvConfig, episodes: int, seed: int = 0) 
     """Fly ``episodes`` episodes with fixed seeds; success, collision and timeout rates."""
     env = RmfEnv(config=env_cfg)
     try:
-        results = [fly_episode(env, controller, seed=EVAL_SEED_BASE + 1000 * seed + i) for i in range(episodes)]
+        results = [
+            fly_episode(env, controller, seed=EVAL_SEED_BASE + 1000 * seed + i)
+            for i in range(episodes)
+        ]
     finally:
         env.close()
     n = max(len(results), 1)
@@ -30,6 +33,8 @@ def evaluate(controller: Any, env_cfg: EnvConfig, episodes: int, seed: int = 0) 
         "timeout_rate": (len(results) - success - collisions) / n,
         "mean_time_s": float(np.mean([r.time_s for r in results])) if results else float("nan"),
         "mean_reward": float(np.mean([r.reward for r in results])) if results else float("nan"),
-        "decision_ms": float(np.mean([r.decision_ms for r in results])) if results else float("nan"),
+        "decision_ms": float(np.mean([r.decision_ms for r in results]))
+        if results
+        else float("nan"),
         "seed_base": EVAL_SEED_BASE + 1000 * seed,
     }

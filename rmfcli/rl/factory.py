@@ -19,9 +19,14 @@ def env_config(cfg: TrainConfig, stage: int) -> EnvConfig:
     base = get_stage(stage).reward if cfg.controller == "oa" else get_session(stage)[1]
     s = cfg.reward_scale
     reward = replace(
-        base, r_goal=base.r_goal * s.goal, r_collision=base.r_collision * s.collision, dense_scale=s.dense
+        base,
+        r_goal=base.r_goal * s.goal,
+        r_collision=base.r_collision * s.collision,
+        dense_scale=s.dense,
     )
-    return EnvConfig(task=cfg.controller, stage=stage, lidar_profile=cfg.lidar_profile, reward=reward)
+    return EnvConfig(
+        task=cfg.controller, stage=stage, lidar_profile=cfg.lidar_profile, reward=reward
+    )
 
 
 def _make_env(env_cfg: EnvConfig) -> Any:

@@ -32,7 +32,11 @@ class FixedNormalizer(BaseFeaturesExtractor):
 
     def __init__(self, observation_space: gym.spaces.Box, scale: list[float] | None = None) -> None:
         super().__init__(observation_space, features_dim=int(observation_space.shape[0]))
-        s = np.ones(observation_space.shape[0], dtype=np.float32) if scale is None else np.asarray(scale, np.float32)
+        s = (
+            np.ones(observation_space.shape[0], dtype=np.float32)
+            if scale is None
+            else np.asarray(scale, np.float32)
+        )
         if s.shape != observation_space.shape:
             raise ValueError(f"scale has shape {s.shape}, observations {observation_space.shape}")
         self.register_buffer("inv_scale", torch.as_tensor(1.0 / s))

@@ -10,6 +10,7 @@ naming the difference.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import platform
@@ -36,11 +37,17 @@ def package_versions() -> dict[str, str]:
     from importlib.metadata import PackageNotFoundError, version
 
     out = {"python": platform.python_version()}
-    for name in ("rmfcli", "torch", "stable-baselines3", "gymnasium", "numpy", "pybullet", "open3d"):
-        try:
+    for name in (
+        "rmfcli",
+        "torch",
+        "stable-baselines3",
+        "gymnasium",
+        "numpy",
+        "pybullet",
+        "open3d",
+    ):
+        with contextlib.suppress(PackageNotFoundError):
             out[name] = version(name)
-        except PackageNotFoundError:
-            pass
     return out
 
 
@@ -111,12 +118,14 @@ class Policy:
         batch = obs.reshape(-1, obs.shape[-1])
         with torch.no_grad():
             out = self.module(torch.from_numpy(batch)).numpy()
-        return out.reshape(obs.shape[:-1] + (3,))
+        return out.reshape((*obs.shape[:-1], 3))
 
     def reset(self) -> None:
         """The actor is stateless."""
 
-    def check_compatible(self, task: str, features: FeatureParams | None = None, source: str = "this run") -> None:
+    def check_compatible(
+        self, task: str, features: FeatureParams | None = None, source: str = "this run"
+    ) -> None:
         """Refuse the policy if ``task`` / ``features`` differ from what it was trained on.
 
         Raises:
@@ -158,6 +167,8 @@ def load_policy(path: str | Path) -> Policy:
     except json.JSONDecodeError:
         metadata = {}
     if metadata.get("format") != FORMAT:
-        raise PolicyError(f"{path}: a TorchScript file without rmfcli metadata; export it with `rmfcli train`")
+        raise PolicyError(
+            f"{path}: a TorchScript file without rmfcli metadata; export it with `rmfcli train`"
+        )
     module.eval()
     return Policy(module=module, metadata=metadata, path=path)

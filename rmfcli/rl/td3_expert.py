@@ -65,8 +65,12 @@ class ExpertRegularizedTD3(TD3):
             with th.no_grad():
                 noise = replay_data.actions.clone().data.normal_(0, self.target_policy_noise)
                 noise = noise.clamp(-self.target_noise_clip, self.target_noise_clip)
-                next_actions = (self.actor_target(replay_data.next_observations) + noise).clamp(-1, 1)
-                next_q = th.cat(self.critic_target(replay_data.next_observations, next_actions), dim=1)
+                next_actions = (self.actor_target(replay_data.next_observations) + noise).clamp(
+                    -1, 1
+                )
+                next_q = th.cat(
+                    self.critic_target(replay_data.next_observations, next_actions), dim=1
+                )
                 next_q, _ = th.min(next_q, dim=1, keepdim=True)
                 target_q = replay_data.rewards + (1 - replay_data.dones) * discounts * next_q
             current_q = self.critic(replay_data.observations, replay_data.actions)
@@ -99,7 +103,9 @@ class ExpertRegularizedTD3(TD3):
                 self.actor.optimizer.step()
                 polyak_update(self.critic.parameters(), self.critic_target.parameters(), self.tau)
                 polyak_update(self.actor.parameters(), self.actor_target.parameters(), self.tau)
-                polyak_update(self.critic_batch_norm_stats, self.critic_batch_norm_stats_target, 1.0)
+                polyak_update(
+                    self.critic_batch_norm_stats, self.critic_batch_norm_stats_target, 1.0
+                )
                 polyak_update(self.actor_batch_norm_stats, self.actor_batch_norm_stats_target, 1.0)
 
         self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")

@@ -103,26 +103,35 @@ def _init_from_policy(model: Any, path: Path, cfg: TrainConfig, env_cfg: Any) ->
     from rmfcli.rl.policy_file import load_policy
 
     policy = load_policy(path)
-    policy.check_compatible(cfg.controller, env_cfg.features if cfg.controller == "oa" else None,
-                            source=f"the {cfg.controller} controller being trained")
+    policy.check_compatible(
+        cfg.controller,
+        env_cfg.features if cfg.controller == "oa" else None,
+        source=f"the {cfg.controller} controller being trained",
+    )
     state = {k: v for k, v in policy.module.mu.state_dict().items()}
     try:
         model.actor.mu.load_state_dict(state)
         model.actor_target.mu.load_state_dict(state)
     except RuntimeError as err:
-        raise PolicyError(f"{path}: its network does not fit this preset's ({err.__class__.__name__})") from None
+        raise PolicyError(
+            f"{path}: its network does not fit this preset's ({err.__class__.__name__})"
+        ) from None
     with torch.no_grad():
         model.actor.features_extractor.inv_scale.copy_(policy.module.normalizer.inv_scale)
 
 
-def collect_demonstrations(venv: Any, model: Any, expert: Any, steps: int, noise_std: float, rng: np.random.Generator) -> np.ndarray:
+def collect_demonstrations(
+    venv: Any, model: Any, expert: Any, steps: int, noise_std: float, rng: np.random.Generator
+) -> np.ndarray:
     """Fly the expert (with noise on its actions) for ``steps`` transitions into the model's
     replay buffer; returns the visited observations for behaviour cloning."""
     obs = venv.reset()
     visited = []
     n = venv.num_envs
     for _ in range(max(1, steps // n)):
-        action = np.clip(expert(obs) + rng.normal(0.0, noise_std, (n, 3)), -1.0, 1.0).astype(np.float32)
+        action = np.clip(expert(obs) + rng.normal(0.0, noise_std, (n, 3)), -1.0, 1.0).astype(
+            np.float32
+        )
         next_obs, rewards, dones, infos = venv.step(action)
         real_next = next_obs.copy()
         for i, done in enumerate(dones):
@@ -134,7 +143,9 @@ def collect_demonstrations(venv: Any, model: Any, expert: Any, steps: int, noise
     return np.concatenate(visited)
 
 
-def behaviour_clone(model: Any, expert: Any, observations: np.ndarray, epochs: int, seed: int) -> float:
+def behaviour_clone(
+    model: Any, expert: Any, observations: np.ndarray, epochs: int, seed: int
+) -> float:
     """Supervised regression of the actor onto the expert's (noise-free) actions; final MSE."""
     import torch
     from torch.nn import functional as F
@@ -163,16 +174,22 @@ def behaviour_clone(model: Any, expert: Any, observations: np.ndarray, epochs: i
 def _load_run(out: Path) -> tuple[TrainConfig, dict[str, Any]]:
     cfg_path, state_path = out / "config.yaml", out / "checkpoint" / "state.json"
     if not cfg_path.is_file():
-        raise ConfigError(f"--resume {out}: not a training run (no config.yaml); start one with --out")
+        raise ConfigError(
+            f"--resume {out}: not a training run (no config.yaml); start one with --out"
+        )
     if not state_path.is_file():
-        raise ConfigError(f"--resume {out}: the run has no checkpoint yet; start it again with --out")
+        raise ConfigError(
+            f"--resume {out}: the run has no checkpoint yet; start it again with --out"
+        )
     try:
         data = yaml.safe_load(cfg_path.read_text())
         data.pop("resolved", None)
         cfg = config_from_dict(data)
         state = json.loads(state_path.read_text())
     except (yaml.YAMLError, json.JSONDecodeError, AttributeError) as err:
-        raise ConfigError(f"--resume {out}: unreadable run files ({err.__class__.__name__})") from None
+        raise ConfigError(
+            f"--resume {out}: unreadable run files ({err.__class__.__name__})"
+        ) from None
     return cfg, state
 
 
@@ -198,13 +215,17 @@ def train(
     state: dict[str, Any] = {}
     if resume:
         cfg, state = _load_run(out)
-        log(f"resuming {out} at step {state['num_timesteps']} ({_stage_word(cfg)} {state['stage']})")
+        log(
+            f"resuming {out} at step {state['num_timesteps']} ({_stage_word(cfg)} {state['stage']})"
+        )
     elif cfg is None:
         raise ConfigError("a configuration or --resume is needed")
     else:
         out.mkdir(parents=True, exist_ok=True)
         if (out / "checkpoint" / "state.json").exists():
-            raise ConfigError(f"{out} already holds a run; --resume {out} to continue it, or choose another --out")
+            raise ConfigError(
+                f"{out} already holds a run; --resume {out} to continue it, or choose another --out"
+            )
         (out / "config.yaml").write_text(yaml.safe_dump(resolved_config(cfg), sort_keys=False))
     if init_policy is not None and not init_policy.is_file():
         raise PolicyError(f"--init {init_policy}: no such policy file")
@@ -250,10 +271,17 @@ def train(
                 visited = collect_demonstrations(
                     venv, model, expert, cfg.expert.demo_steps, cfg.expert.demo_noise_std, rng
                 )
-                mse = behaviour_clone(model, expert, visited, cfg.expert.bc_epochs, cfg.seed + stage)
-                log(f"{word} {stage}: {len(visited)} expert transitions, behaviour cloning MSE {mse:.4f}")
+                mse = behaviour_clone(
+                    model, expert, visited, cfg.expert.bc_epochs, cfg.seed + stage
+                )
+                log(
+                    f"{word} {stage}: {len(visited)} expert transitions, behaviour cloning MSE {mse:.4f}"
+                )
                 if cfg.expert.critic_warmup_updates > 0:
-                    model.train(gradient_steps=cfg.expert.critic_warmup_updates, batch_size=cfg.algo.batch_size)
+                    model.train(
+                        gradient_steps=cfg.expert.critic_warmup_updates,
+                        batch_size=cfg.algo.batch_size,
+                    )
         model.set_logger(logger)
         run_state = {"stage": stage, "stage_start": stage_start, "done_stages": sorted(done_stages)}
         remaining = stage_start + stage_steps - int(model.num_timesteps)
@@ -262,8 +290,12 @@ def train(
                 EpochStats(out / "epochs.csv", stage, stage_start, stage_steps, show_progress),
                 Checkpoint(out, cfg.checkpoint_steps, run_state),
             ]
-            model.learn(total_timesteps=remaining, callback=callbacks, reset_num_timesteps=False,
-                        log_interval=None)  # type: ignore[arg-type]
+            model.learn(
+                total_timesteps=remaining,
+                callback=callbacks,
+                reset_num_timesteps=False,
+                log_interval=None,
+            )  # type: ignore[arg-type]
         wall = time.perf_counter() - t0
         stage_dir = out / f"stage-{stage}"
         policy_path = _export(model, cfg, env_cfg, stage, stage_dir / "policy.pt")
@@ -271,14 +303,24 @@ def train(
         if cfg.eval_episodes > 0:
             from rmfcli.rl.policy_file import load_policy
 
-            evaluation = evaluate(load_policy(policy_path), env_cfg, cfg.eval_episodes, seed=cfg.seed)
-        evaluation.update({"stage": stage, "steps": stage_steps, "wall_s": wall,
-                           "global_step": int(model.num_timesteps)})
+            evaluation = evaluate(
+                load_policy(policy_path), env_cfg, cfg.eval_episodes, seed=cfg.seed
+            )
+        evaluation.update(
+            {
+                "stage": stage,
+                "steps": stage_steps,
+                "wall_s": wall,
+                "global_step": int(model.num_timesteps),
+            }
+        )
         tmp = stage_dir / "eval.part.json"
         tmp.write_text(json.dumps(evaluation, indent=2))
         os.replace(tmp, stage_dir / "eval.json")
         done_stages.add(stage)
-        save_checkpoint(model, out / "checkpoint", {**run_state, "done_stages": sorted(done_stages)})
+        save_checkpoint(
+            model, out / "checkpoint", {**run_state, "done_stages": sorted(done_stages)}
+        )
         venv.close()
         if cfg.eval_episodes > 0:
             log(
@@ -289,5 +331,7 @@ def train(
         results.append(StageResult(stage, stage_steps, wall, evaluation, policy_path))
         shutil.copyfile(policy_path, out / "policy.part.pt")
         os.replace(out / "policy.part.pt", out / "policy.pt")
-        plot_curves(out / "epochs.csv", out / "curves.png", title=f"{cfg.preset} preset, {cfg.controller}")
+        plot_curves(
+            out / "epochs.csv", out / "curves.png", title=f"{cfg.preset} preset, {cfg.controller}"
+        )
     return results

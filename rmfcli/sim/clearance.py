@@ -89,8 +89,9 @@ def _closest_on_triangles(p: FloatArray, a: FloatArray, b: FloatArray, c: FloatA
     ap, bp, cp = P - a[None], P - b[None], P - c[None]
 
     def dot(u: FloatArray, v: FloatArray) -> FloatArray:
-        return np.asarray(np.einsum("mtk,mtk->mt", np.broadcast_to(u, ap.shape),
-                                    np.broadcast_to(v, ap.shape)))
+        return np.asarray(
+            np.einsum("mtk,mtk->mt", np.broadcast_to(u, ap.shape), np.broadcast_to(v, ap.shape))
+        )
 
     d1, d2 = dot(ab, ap), dot(ac, ap)
     d3, d4 = dot(ab, bp), dot(ac, bp)

@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import asdict, dataclass, field, replace
-from typing import Any, Literal
+from typing import Any, ClassVar, Literal
 
 import gymnasium as gym
 import numpy as np
@@ -144,7 +144,7 @@ class RmfEnv(gym.Env[npt.NDArray[np.float32], npt.NDArray[np.float32]]):
     be a ``World``.
     """
 
-    metadata: dict[str, Any] = {"render_modes": []}
+    metadata: ClassVar[dict[str, Any]] = {"render_modes": []}
 
     def __init__(self, config: EnvConfig | None = None, **kwargs: Any) -> None:
         world_obj: World | None = None
@@ -175,7 +175,9 @@ class RmfEnv(gym.Env[npt.NDArray[np.float32], npt.NDArray[np.float32]]):
 
         self.vehicle = VehicleParams()
         self._physics = PhysicsWorld(self.vehicle, physics_hz=cfg.physics_hz)
-        self._controller = AccelerationController(self.vehicle, accel_limit_mps2=cfg.accel_limit_mps2)
+        self._controller = AccelerationController(
+            self.vehicle, accel_limit_mps2=cfg.accel_limit_mps2
+        )
         self.lidar = Lidar(cfg.lidar_profile, cfg.lidar_backend, cfg.lidar_noise)
         self._features = RangeImageFeatures(self.lidar.directions_body, cfg.features)
         self._substeps = cfg.physics_hz // cfg.decision_hz
@@ -238,7 +240,11 @@ class RmfEnv(gym.Env[npt.NDArray[np.float32], npt.NDArray[np.float32]]):
             time_limit_s = max(WORLD_MIN_TIME_S, WORLD_TIME_PER_M_S * length)
         else:
             # A seed makes the episode reproducible, so it also draws the layout anew.
-            if seed is not None or self._needs_shuffle or self._steps_since_shuffle >= cfg.epoch_steps:
+            if (
+                seed is not None
+                or self._needs_shuffle
+                or self._steps_since_shuffle >= cfg.epoch_steps
+            ):
                 spec = get_stage(cfg.stage if cfg.task == "oa" else 1)
                 self._set_world(random_layout(spec, rng))
                 self._steps_since_shuffle = 0
@@ -247,7 +253,7 @@ class RmfEnv(gym.Env[npt.NDArray[np.float32], npt.NDArray[np.float32]]):
             spawn, goal = random_spawn_goal(self.world, self._delta_max_m, rng, low_goals)  # type: ignore[arg-type]
             self._waypoints = goal[None, :]
             time_limit_s = cfg.episode_s
-        self._max_steps = max(1, int(round(time_limit_s * cfg.decision_hz)))
+        self._max_steps = max(1, round(time_limit_s * cfg.decision_hz))
         self._waypoint_index = 0
         self._previous_waypoint = spawn.copy()
         self._elapsed_steps = 0
@@ -269,7 +275,9 @@ class RmfEnv(gym.Env[npt.NDArray[np.float32], npt.NDArray[np.float32]]):
             collision = True
         # A training episode that leaves the arena can only drift further; it ends as a failure
         # with the collision penalty, so returns stay bounded.
-        out_of_bounds = self._fixed_world is None and not collision and self._out_of_bounds(state.position)
+        out_of_bounds = (
+            self._fixed_world is None and not collision and self._out_of_bounds(state.position)
+        )
         self._scan(state.position, state.rotation_world_body)
         self._elapsed_steps += 1
         self._steps_since_shuffle += 1
@@ -287,13 +295,21 @@ class RmfEnv(gym.Env[npt.NDArray[np.float32], npt.NDArray[np.float32]]):
         s_odom = odometry_features(self.goal, state.position, state.velocity)
         if self.config.task == "oa":
             reward = oa_reward(
-                s_odom, self._s_pc, a, reached=reached, collision=collision or out_of_bounds,
+                s_odom,
+                self._s_pc,
+                a,
+                reached=reached,
+                collision=collision or out_of_bounds,
                 params=self.reward_params,
             )
         else:
             s_te = tracking_error(state.position, self._previous_waypoint, self.goal)
             reward = tracking_reward(
-                s_odom, np.array([s_te]), a, reached=reached, collision=collision or out_of_bounds,
+                s_odom,
+                np.array([s_te]),
+                a,
+                reached=reached,
+                collision=collision or out_of_bounds,
                 params=self.reward_params,
             )
         if self._fixed_world is not None and not is_last and near and not collision:
@@ -308,7 +324,9 @@ class RmfEnv(gym.Env[npt.NDArray[np.float32], npt.NDArray[np.float32]]):
 
     def _out_of_bounds(self, position: npt.NDArray[np.float64]) -> bool:
         half = 0.5 * FLOOR_SIZE_M + OUT_OF_BOUNDS_MARGIN_M
-        return bool(abs(position[0]) > half or abs(position[1]) > half or position[2] > MAX_TRAINING_Z_M)
+        return bool(
+            abs(position[0]) > half or abs(position[1]) > half or position[2] > MAX_TRAINING_Z_M
+        )
 
     def close(self) -> None:
         self._physics.close()

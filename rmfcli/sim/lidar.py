@@ -31,7 +31,9 @@ class RaycastBackend(Protocol):
 
     def set_world(self, world: World) -> None: ...
 
-    def cast(self, origin_world: FloatArray, directions_world: FloatArray) -> npt.NDArray[np.float32]:
+    def cast(
+        self, origin_world: FloatArray, directions_world: FloatArray
+    ) -> npt.NDArray[np.float32]:
         """(R,) float32 distance to the first surface along each unit ray, ``inf`` for a miss."""
         ...
 
@@ -52,7 +54,9 @@ class Open3DBackend:
         vertices, triangles = world_mesh(world)
         self._caster = MeshRaycaster(vertices, triangles, threads=self._threads)
 
-    def cast(self, origin_world: FloatArray, directions_world: FloatArray) -> npt.NDArray[np.float32]:
+    def cast(
+        self, origin_world: FloatArray, directions_world: FloatArray
+    ) -> npt.NDArray[np.float32]:
         if self._caster is None:
             raise RuntimeError("set_world() must be called before cast()")
         out: npt.NDArray[np.float32] = self._caster.cast(origin_world, directions_world)
@@ -84,7 +88,9 @@ class PyBulletBackend:
             self._pb.removeBody(body, physicsClientId=self._client)
         self._bodies = create_static_bodies(self._pb, self._client, world)
 
-    def cast(self, origin_world: FloatArray, directions_world: FloatArray) -> npt.NDArray[np.float32]:
+    def cast(
+        self, origin_world: FloatArray, directions_world: FloatArray
+    ) -> npt.NDArray[np.float32]:
         pb = self._pb
         origin = np.asarray(origin_world, dtype=np.float64)
         ends = origin + np.asarray(directions_world, dtype=np.float64) * self._max_range_m
@@ -193,8 +199,12 @@ class Lidar:
             (rays,) float32 ranges along ``directions_body``, metres, ``inf`` where nothing
             returned.
         """
-        np.matmul(self.directions_body, np.asarray(rotation_world_body).T, out=self._directions_world)
-        ranges = self.backend.cast(np.asarray(position_world, dtype=np.float64), self._directions_world)
+        np.matmul(
+            self.directions_body, np.asarray(rotation_world_body).T, out=self._directions_world
+        )
+        ranges = self.backend.cast(
+            np.asarray(position_world, dtype=np.float64), self._directions_world
+        )
         ranges = np.asarray(ranges, dtype=np.float32)
         if self.noise.enabled:
             if rng is None:
@@ -204,7 +214,9 @@ class Lidar:
         ranges[(ranges < p.min_range_m) | (ranges > p.max_range_m)] = np.inf
         return ranges
 
-    def _corrupt(self, ranges: npt.NDArray[np.float32], rng: np.random.Generator) -> npt.NDArray[np.float32]:
+    def _corrupt(
+        self, ranges: npt.NDArray[np.float32], rng: np.random.Generator
+    ) -> npt.NDArray[np.float32]:
         n = self.noise
         out = ranges.copy()
         hit = np.isfinite(out)

@@ -54,7 +54,11 @@ class LidarProfile:
         el = self.elevations_rad()[None, :]
         az = self.azimuths_rad()[:, None]
         d = np.stack(
-            [np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.broadcast_to(np.sin(el), (len(az[:, 0]), self.beams))],
+            [
+                np.cos(el) * np.cos(az),
+                np.cos(el) * np.sin(az),
+                np.broadcast_to(np.sin(el), (len(az[:, 0]), self.beams)),
+            ],
             axis=-1,
         )
         return d.reshape(-1, 3)

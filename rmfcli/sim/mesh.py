@@ -23,12 +23,18 @@ _BOX_CORNERS = np.array(
 # Corner index = 4·z + 2·y + x with each bit set for the + side.
 _BOX_TRIANGLES = np.array(
     [
-        [0, 2, 1], [1, 2, 3],  # bottom (−z)
-        [4, 5, 6], [5, 7, 6],  # top (+z)
-        [0, 1, 4], [1, 5, 4],  # −y
-        [2, 6, 3], [3, 6, 7],  # +y
-        [0, 4, 2], [2, 4, 6],  # −x
-        [1, 3, 5], [3, 7, 5],  # +x
+        [0, 2, 1],
+        [1, 2, 3],  # bottom (−z)
+        [4, 5, 6],
+        [5, 7, 6],  # top (+z)
+        [0, 1, 4],
+        [1, 5, 4],  # −y
+        [2, 6, 3],
+        [3, 6, 7],  # +y
+        [0, 4, 2],
+        [2, 4, 6],  # −x
+        [1, 3, 5],
+        [3, 7, 5],  # +x
     ],
     dtype=np.int32,
 )
@@ -81,18 +87,24 @@ def cylinder_mesh(cyl: Cylinder, segments: int = CYLINDER_SEGMENTS) -> Mesh:
 def pyramid_vertices(pyr: Pyramid) -> npt.NDArray[np.float64]:
     """(5, 3): the four base corners counter-clockwise, then the apex."""
     h = 0.5 * pyr.base
-    base = np.array([[-h, -h, 0.0], [h, -h, 0.0], [h, h, 0.0], [-h, h, 0.0], [0.0, 0.0, pyr.height]])
+    base = np.array(
+        [[-h, -h, 0.0], [h, -h, 0.0], [h, h, 0.0], [-h, h, 0.0], [0.0, 0.0, pyr.height]]
+    )
     return base @ _yaw_matrix(pyr.yaw_deg).T + np.asarray(pyr.center)
 
 
 def pyramid_mesh(pyr: Pyramid) -> Mesh:
-    tris = np.array([[0, 2, 1], [0, 3, 2], [0, 1, 4], [1, 2, 4], [2, 3, 4], [3, 0, 4]], dtype=np.int32)
+    tris = np.array(
+        [[0, 2, 1], [0, 3, 2], [0, 1, 4], [1, 2, 4], [2, 3, 4], [3, 0, 4]], dtype=np.int32
+    )
     return pyramid_vertices(pyr), tris
 
 
 def floor_box(floor_size: tuple[float, float]) -> Box:
     """The floor as a slab whose top face is z = 0."""
-    return Box((0.0, 0.0, -0.5 * FLOOR_THICKNESS_M), (floor_size[0], floor_size[1], FLOOR_THICKNESS_M))
+    return Box(
+        (0.0, 0.0, -0.5 * FLOOR_THICKNESS_M), (floor_size[0], floor_size[1], FLOOR_THICKNESS_M)
+    )
 
 
 def obstacle_mesh(obstacle: Obstacle) -> Mesh:

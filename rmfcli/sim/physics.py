@@ -43,9 +43,7 @@ def _create_static(pb: Any, cid: int, obstacle: Obstacle) -> int:
         position = list(obstacle.center)
     elif isinstance(obstacle, Pyramid):
         verts = pyramid_vertices(obstacle)
-        shape = pb.createCollisionShape(
-            pb.GEOM_MESH, vertices=verts.tolist(), physicsClientId=cid
-        )
+        shape = pb.createCollisionShape(pb.GEOM_MESH, vertices=verts.tolist(), physicsClientId=cid)
         position = [0.0, 0.0, 0.0]
     else:  # pragma: no cover - the World type admits nothing else
         raise TypeError(f"unknown obstacle {obstacle!r}")
@@ -126,7 +124,9 @@ class PhysicsWorld:
     def reset_rmf(self, position: FloatArray, yaw_rad: float = 0.0) -> None:
         pb, cid = self._pb, self.client
         quat = pb.getQuaternionFromEuler([0.0, 0.0, yaw_rad])
-        pb.resetBasePositionAndOrientation(self.rmf_id, list(map(float, position)), quat, physicsClientId=cid)
+        pb.resetBasePositionAndOrientation(
+            self.rmf_id, list(map(float, position)), quat, physicsClientId=cid
+        )
         pb.resetBaseVelocity(self.rmf_id, [0.0, 0.0, 0.0], [0.0, 0.0, 0.0], physicsClientId=cid)
 
     def state(self) -> RigidState:
@@ -142,7 +142,12 @@ class PhysicsWorld:
             angular_velocity_body=R.T @ np.asarray(omega_world, dtype=np.float64),
         )
 
-    def fly(self, controller: AccelerationController, accel_cmd_world: tuple[float, float, float], steps: int) -> bool:
+    def fly(
+        self,
+        controller: AccelerationController,
+        accel_cmd_world: tuple[float, float, float],
+        steps: int,
+    ) -> bool:
         """Hold a commanded acceleration for ``steps`` physics steps with the controller in the
         loop; True (and stop early) as soon as the RMF touches anything.
 

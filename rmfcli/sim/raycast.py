@@ -55,5 +55,7 @@ class MeshRaycaster:
             self._rays = np.empty((n, 6), dtype=np.float32)
         self._rays[:, :3] = origins
         self._rays[:, 3:] = directions
-        result = self._scene.cast_rays(self._o3d.core.Tensor.from_numpy(self._rays), nthreads=self._threads)
+        result = self._scene.cast_rays(
+            self._o3d.core.Tensor.from_numpy(self._rays), nthreads=self._threads
+        )
         return result["t_hit"].numpy()

@@ -55,7 +55,9 @@ class StageSpec:
 
 
 def _oa_reward(r: float, sigmas: tuple[float, float, float], delta_r: float) -> RewardParams:
-    return RewardParams(r_goal=r, r_collision=r, sigma_stack=sigmas, delta_r_m=delta_r, delta_v_mps=0.3)
+    return RewardParams(
+        r_goal=r, r_collision=r, sigma_stack=sigmas, delta_r_m=delta_r, delta_v_mps=0.3
+    )
 
 
 STAGES: dict[int, StageSpec] = {
@@ -77,7 +79,12 @@ _TRACKING_BASE = RewardParams(
 )
 TRACKING_SESSIONS: dict[int, tuple[int, RewardParams]] = {
     1: (750, replace(_TRACKING_BASE, tracking_weight=0.0)),
-    2: (500, replace(_TRACKING_BASE, r_outside=0.11, sigma_te=5.0, delta_track_m=1.0, tracking_weight=1.0)),
+    2: (
+        500,
+        replace(
+            _TRACKING_BASE, r_outside=0.11, sigma_te=5.0, delta_track_m=1.0, tracking_weight=1.0
+        ),
+    ),
 }
 TRACKING_DELTA_MAX_M = 4.0
 
@@ -121,7 +128,9 @@ def random_layout(spec: StageSpec, rng: np.random.Generator, max_tries: int = 20
         lim = 0.5 * FLOOR_SIZE_M - margin - radius
         for _ in range(max_tries):
             x, y = rng.uniform(-lim, lim, 2)
-            if all(math.hypot(x - px, y - py) >= radius + pr + OBSTACLE_GAP_M for px, py, pr in placed):
+            if all(
+                math.hypot(x - px, y - py) >= radius + pr + OBSTACLE_GAP_M for px, py, pr in placed
+            ):
                 break
         else:  # pragma: no cover - the layouts are far from full
             raise RuntimeError(f"could not place {kind} in stage {spec.stage}")

@@ -167,9 +167,7 @@ class AccelerationController:
         # u = Bᵀ(BBᵀ)⁻¹τ (Eq. 2.7), saturated, then the wrench those rotor speeds really give.
         want = (thrust, tx, ty, tz)
         lo, hi = self._u_min, self._u_max
-        u = [
-            min(max(sum(row[k] * want[k] for k in range(4)), lo), hi) for row in self._b_pinv_rows
-        ]
+        u = [min(max(sum(row[k] * want[k] for k in range(4)), lo), hi) for row in self._b_pinv_rows]
         self._u = u
         t, tx, ty, tz = (sum(row[k] * u[k] for k in range(4)) for row in self._b_rows)
         return t, (tx, ty, tz)

@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import Union
 
 import numpy as np
 import numpy.typing as npt
@@ -45,7 +44,8 @@ class Pyramid:
     yaw_deg: float = 0.0
 
 
-Obstacle = Union[Box, Cylinder, Pyramid]
+# A runtime alias (isinstance-free unions need 3.10 syntax at run time, which we have).
+Obstacle = Box | Cylinder | Pyramid
 
 # The thesis' named shapes (Fig. 6.8), defined once here. Heights are chosen for flight at
 # z ≈ 0.5–6 m: a pillar is taller than any flight height, a t-block low enough to fly over,
@@ -88,10 +88,22 @@ def named_shape(kind: str, x: float, y: float, yaw_deg: float = 0.0) -> tuple[Ob
     if kind == "pillar":
         return (box(0, 0, PILLAR_SIDE_M, PILLAR_SIDE_M, -FLOOR_SINK_M, PILLAR_HEIGHT_M),)
     if kind == "t-block":
-        bar = box(0, 0.5 * (T_BLOCK_LENGTH_M - T_BLOCK_WIDTH_M), T_BLOCK_LENGTH_M,
-                  T_BLOCK_WIDTH_M, -FLOOR_SINK_M, T_BLOCK_HEIGHT_M)
-        stem = box(0, -0.5 * T_BLOCK_WIDTH_M, T_BLOCK_WIDTH_M,
-                   T_BLOCK_LENGTH_M - T_BLOCK_WIDTH_M, -FLOOR_SINK_M, T_BLOCK_HEIGHT_M)
+        bar = box(
+            0,
+            0.5 * (T_BLOCK_LENGTH_M - T_BLOCK_WIDTH_M),
+            T_BLOCK_LENGTH_M,
+            T_BLOCK_WIDTH_M,
+            -FLOOR_SINK_M,
+            T_BLOCK_HEIGHT_M,
+        )
+        stem = box(
+            0,
+            -0.5 * T_BLOCK_WIDTH_M,
+            T_BLOCK_WIDTH_M,
+            T_BLOCK_LENGTH_M - T_BLOCK_WIDTH_M,
+            -FLOOR_SINK_M,
+            T_BLOCK_HEIGHT_M,
+        )
         return (bar, stem)
     if kind == "u-block":
         off = 0.5 * (U_BLOCK_SPAN_M + U_BLOCK_LEG_M)

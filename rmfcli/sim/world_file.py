@@ -59,8 +59,9 @@ def _kind(node: yaml.Node) -> str:
     return "nothing" if value is None else f"{type(value).__name__} {value!r}"
 
 
-def _mapping(node: yaml.Node, ctx: _Ctx, known: Iterable[str],
-             required: Iterable[str] = ()) -> dict[str, tuple[yaml.Node, yaml.Node]]:
+def _mapping(
+    node: yaml.Node, ctx: _Ctx, known: Iterable[str], required: Iterable[str] = ()
+) -> dict[str, tuple[yaml.Node, yaml.Node]]:
     """The entries of a mapping node by key, as (key node, value node); unknown keys rejected."""
     if not isinstance(node, yaml.MappingNode):
         raise ctx.error(node, f"expected a mapping, got {_kind(node)}")
@@ -125,22 +126,36 @@ def _yaw(entries: dict[str, tuple[yaml.Node, yaml.Node]], ctx: _Ctx) -> float:
 
 def _parse_box(node: yaml.Node, ctx: _Ctx) -> list[Obstacle]:
     e = _mapping(node, ctx, ("center", "size", "yaw"), ("center", "size"))
-    return [Box(_vec3(e["center"][1], ctx.at("center")),
-                _vec3(e["size"][1], ctx.at("size"), positive=True), _yaw(e, ctx))]
+    return [
+        Box(
+            _vec3(e["center"][1], ctx.at("center")),
+            _vec3(e["size"][1], ctx.at("size"), positive=True),
+            _yaw(e, ctx),
+        )
+    ]
 
 
 def _parse_cylinder(node: yaml.Node, ctx: _Ctx) -> list[Obstacle]:
     e = _mapping(node, ctx, ("center", "radius", "height"), ("center", "radius", "height"))
-    return [Cylinder(_vec3(e["center"][1], ctx.at("center")),
-                     _number(e["radius"][1], ctx.at("radius"), positive=True),
-                     _number(e["height"][1], ctx.at("height"), positive=True))]
+    return [
+        Cylinder(
+            _vec3(e["center"][1], ctx.at("center")),
+            _number(e["radius"][1], ctx.at("radius"), positive=True),
+            _number(e["height"][1], ctx.at("height"), positive=True),
+        )
+    ]
 
 
 def _parse_pyramid(node: yaml.Node, ctx: _Ctx) -> list[Obstacle]:
     e = _mapping(node, ctx, ("center", "base", "height", "yaw"), ("center", "base", "height"))
-    return [Pyramid(_vec3(e["center"][1], ctx.at("center")),
-                    _number(e["base"][1], ctx.at("base"), positive=True),
-                    _number(e["height"][1], ctx.at("height"), positive=True), _yaw(e, ctx))]
+    return [
+        Pyramid(
+            _vec3(e["center"][1], ctx.at("center")),
+            _number(e["base"][1], ctx.at("base"), positive=True),
+            _number(e["height"][1], ctx.at("height"), positive=True),
+            _yaw(e, ctx),
+        )
+    ]
 
 
 def _parse_shape(node: yaml.Node, ctx: _Ctx) -> list[Obstacle]:
@@ -148,7 +163,8 @@ def _parse_shape(node: yaml.Node, ctx: _Ctx) -> list[Obstacle]:
     kind = _string(e["type"][1], ctx.at("type"))
     if kind not in SHAPE_TYPES:
         raise ctx.at("type").error(
-            e["type"][1], f"unknown shape type {kind!r}; known: {', '.join(SHAPE_TYPES)}")
+            e["type"][1], f"unknown shape type {kind!r}; known: {', '.join(SHAPE_TYPES)}"
+        )
     x, y = _vector(e["position"][1], ctx.at("position"), 2)
     return list(named_shape(kind, x, y, _yaw(e, ctx)))
 
@@ -181,8 +197,9 @@ def parse_world(text: str, source: str = "<string>") -> World:
     except yaml.YAMLError as err:
         raise WorldError(f"{source}: not valid YAML: {err}") from err
     if root is None:
-        raise WorldError(f"{source}: the file is empty; a world needs at least "
-                         f"{', '.join(_REQUIRED_TOP)}")
+        raise WorldError(
+            f"{source}: the file is empty; a world needs at least {', '.join(_REQUIRED_TOP)}"
+        )
     top = _mapping(root, root_ctx, TOP_KEYS, _REQUIRED_TOP)
 
     name = _string(top["name"][1], root_ctx.at("name"))
@@ -212,26 +229,39 @@ def parse_world(text: str, source: str = "<string>") -> World:
         raise wp_ctx.error(top["waypoints"][1], "a world needs at least one waypoint (the goal)")
     waypoints = tuple(_vec3(n, wp_ctx.at(i)) for i, n in enumerate(wp_nodes))
 
-    world = World(name=name, obstacles=tuple(obstacles), floor_size=floor_size, spawn=spawn,
-                  waypoints=waypoints, source=source)
+    world = World(
+        name=name,
+        obstacles=tuple(obstacles),
+        floor_size=floor_size,
+        spawn=spawn,
+        waypoints=waypoints,
+        source=source,
+    )
     problem = _first_clearance_problem(world, [spawn_node, *wp_nodes], labels, source)
     if problem is not None:
         raise problem
     return world
 
 
-def _first_clearance_problem(world: World, point_nodes: list[yaml.Node] | None,
-                             obstacle_labels: list[str] | None,
-                             source: str | None) -> WorldError | None:
+def _first_clearance_problem(
+    world: World,
+    point_nodes: list[yaml.Node] | None,
+    obstacle_labels: list[str] | None,
+    source: str | None,
+) -> WorldError | None:
     """The error for a spawn or waypoint too close to a solid, or None when all are clear."""
     points = np.vstack([np.asarray(world.spawn, dtype=np.float64), world.waypoint_array()])
     labels = ["spawn"] + [f"waypoints[{i}]" for i in range(len(world.waypoints))]
     solids: list[Obstacle] = list(world.obstacles)
-    per_solid = np.stack(
-        [signed_distance(points, [o]) for o in solids]
-        + ([signed_distance(points, (), world.floor_size)] if world.floor_size else []),
-        axis=1,
-    ) if solids or world.floor_size else np.full((len(points), 1), math.inf)
+    per_solid = (
+        np.stack(
+            [signed_distance(points, [o]) for o in solids]
+            + ([signed_distance(points, (), world.floor_size)] if world.floor_size else []),
+            axis=1,
+        )
+        if solids or world.floor_size
+        else np.full((len(points), 1), math.inf)
+    )
     nearest = per_solid.argmin(axis=1)
     clearance = per_solid[np.arange(len(points)), nearest]
     prefix = source or world.source or world.name
@@ -241,13 +271,18 @@ def _first_clearance_problem(world: World, point_nodes: list[yaml.Node] | None,
         elif d < RMF_CLEARANCE_M:
             j = int(nearest[i])
             if j < len(solids):
-                what = (obstacle_labels[j] if obstacle_labels is not None
-                        else f"obstacle #{j} ({_describe(solids[j])})")
+                what = (
+                    obstacle_labels[j]
+                    if obstacle_labels is not None
+                    else f"obstacle #{j} ({_describe(solids[j])})"
+                )
             else:
                 what = "the floor"
             where = "inside" if d < 0 else f"{d:.2f} m from"
-            reason = (f"{label} {_fmt_point(points[i])} is {where} {what}; the RMF needs "
-                      f"≥ {RMF_CLEARANCE_M} m of clearance from every solid")
+            reason = (
+                f"{label} {_fmt_point(points[i])} is {where} {what}; the RMF needs "
+                f"≥ {RMF_CLEARANCE_M} m of clearance from every solid"
+            )
         else:
             continue
         line = f":{point_nodes[i].start_mark.line + 1}" if point_nodes is not None else ""
@@ -257,8 +292,9 @@ def _first_clearance_problem(world: World, point_nodes: list[yaml.Node] | None,
 
 def _over_floor(point: np.ndarray, world: World) -> bool:
     assert world.floor_size is not None
-    return bool(abs(point[0]) <= 0.5 * world.floor_size[0]
-                and abs(point[1]) <= 0.5 * world.floor_size[1])
+    return bool(
+        abs(point[0]) <= 0.5 * world.floor_size[0] and abs(point[1]) <= 0.5 * world.floor_size[1]
+    )
 
 
 def _fmt_point(p: Iterable[float]) -> str:
@@ -322,11 +358,13 @@ def load_world(name_or_path: str | os.PathLike[str]) -> World:
     if not entry.is_file():
         raise WorldError(
             f"unknown world {s!r}; bundled worlds: {', '.join(bundled_worlds())} "
-            "(or give the path of a .yaml world file)")
+            "(or give the path of a .yaml world file)"
+        )
     return parse_world(entry.read_text(encoding="utf-8"), source=f"{s}.yaml")
 
 
 # --- writing -------------------------------------------------------------------------------
+
 
 def _num(x: float) -> str:
     """A number as YAML: integral values without a decimal point, the rest exactly (repr)."""
@@ -348,8 +386,9 @@ def _flow(value: Any) -> str:
     return str(yaml.safe_dump(str(value), default_style=None).split("\n")[0])
 
 
-def format_world_yaml(doc: dict[str, Any], comments: dict[str, str] | None = None,
-                      header: str = "") -> str:
+def format_world_yaml(
+    doc: dict[str, Any], comments: dict[str, str] | None = None, header: str = ""
+) -> str:
     """YAML text for a world document (the dict form of a world file), one item per line.
 
     ``comments`` maps a top-level key to a comment line written above it; ``header`` is
@@ -383,14 +422,18 @@ def world_document(world: World) -> dict[str, Any]:
     cylinders = [o for o in world.obstacles if isinstance(o, Cylinder)]
     pyramids = [o for o in world.obstacles if isinstance(o, Pyramid)]
     if boxes:
-        doc["boxes"] = [{"center": list(b.center), "size": list(b.size), "yaw": b.yaw_deg}
-                        for b in boxes]
+        doc["boxes"] = [
+            {"center": list(b.center), "size": list(b.size), "yaw": b.yaw_deg} for b in boxes
+        ]
     if cylinders:
-        doc["cylinders"] = [{"center": list(c.center), "radius": c.radius, "height": c.height}
-                            for c in cylinders]
+        doc["cylinders"] = [
+            {"center": list(c.center), "radius": c.radius, "height": c.height} for c in cylinders
+        ]
     if pyramids:
-        doc["pyramids"] = [{"center": list(p.center), "base": p.base, "height": p.height,
-                            "yaw": p.yaw_deg} for p in pyramids]
+        doc["pyramids"] = [
+            {"center": list(p.center), "base": p.base, "height": p.height, "yaw": p.yaw_deg}
+            for p in pyramids
+        ]
     doc["spawn"] = list(world.spawn)
     doc["waypoints"] = [list(w) for w in world.waypoints]
     return doc

@@ -35,8 +35,12 @@ def footprint(obstacle: Obstacle) -> npt.NDArray[np.float64]:
         return np.asarray(local @ rot.T + np.asarray(obstacle.center[:2]))
     if isinstance(obstacle, Cylinder):
         a = np.linspace(0.0, 2.0 * math.pi, 48, endpoint=False)
-        return np.column_stack([obstacle.center[0] + obstacle.radius * np.cos(a),
-                                obstacle.center[1] + obstacle.radius * np.sin(a)])
+        return np.column_stack(
+            [
+                obstacle.center[0] + obstacle.radius * np.cos(a),
+                obstacle.center[1] + obstacle.radius * np.sin(a),
+            ]
+        )
     return np.asarray(pyramid_vertices(obstacle)[:4, :2])
 
 
@@ -69,36 +73,86 @@ def draw_world(ax: Axes, world: World, number_waypoints: bool = True) -> Any:
     cmap = mpl.colormaps["Greys"]
     if world.floor_size is not None:
         sx, sy = world.floor_size
-        ax.add_patch(Rectangle((-0.5 * sx, -0.5 * sy), sx, sy, facecolor="#f4f1e8",
-                               edgecolor="#8a8170", linewidth=0.8, linestyle="--", zorder=0))
+        ax.add_patch(
+            Rectangle(
+                (-0.5 * sx, -0.5 * sy),
+                sx,
+                sy,
+                facecolor="#f4f1e8",
+                edgecolor="#8a8170",
+                linewidth=0.8,
+                linestyle="--",
+                zorder=0,
+            )
+        )
     # Higher tops drawn last, as seen from above; a part that floats (an arch's beam) is
     # hatched and translucent so that the opening under it stays visible.
     for o in sorted(world.obstacles, key=top_height):
         floating = bottom_height(o) > 0.05
         shade = 0.25 + 0.75 * norm(min(top_height(o), SHADE_TOP_M))
-        ax.add_patch(Polygon(footprint(o), closed=True, facecolor=cmap(shade),
-                             edgecolor="#303030", linewidth=0.4,
-                             alpha=0.55 if floating else 1.0,
-                             hatch="///" if floating else None, zorder=1))
+        ax.add_patch(
+            Polygon(
+                footprint(o),
+                closed=True,
+                facecolor=cmap(shade),
+                edgecolor="#303030",
+                linewidth=0.4,
+                alpha=0.55 if floating else 1.0,
+                hatch="///" if floating else None,
+                zorder=1,
+            )
+        )
     wp = world.waypoint_array()
     route = np.vstack([np.asarray(world.spawn)[None, :], wp])
     ax.plot(route[:, 0], route[:, 1], color="#12a4b6", linewidth=0.9, linestyle=":", zorder=2)
-    ax.scatter(wp[:, 0], wp[:, 1], s=14, color="#12a4b6", edgecolor="#065c66", linewidth=0.4,
-               zorder=3, label="waypoints")
-    ax.scatter([world.spawn[0]], [world.spawn[1]], s=40, color="#d62728", edgecolor="black",
-               linewidth=0.5, zorder=4, label="spawn")
+    ax.scatter(
+        wp[:, 0],
+        wp[:, 1],
+        s=14,
+        color="#12a4b6",
+        edgecolor="#065c66",
+        linewidth=0.4,
+        zorder=3,
+        label="waypoints",
+    )
+    ax.scatter(
+        [world.spawn[0]],
+        [world.spawn[1]],
+        s=40,
+        color="#d62728",
+        edgecolor="black",
+        linewidth=0.5,
+        zorder=4,
+        label="spawn",
+    )
     if len(wp):
         # Above the spawn: a tour that ends where it began would hide the goal otherwise.
-        ax.scatter(wp[-1:, 0], wp[-1:, 1], s=70, marker="*", color="#12a4b6",
-                   edgecolor="#065c66", linewidth=0.5, zorder=5, label="goal")
+        ax.scatter(
+            wp[-1:, 0],
+            wp[-1:, 1],
+            s=70,
+            marker="*",
+            color="#12a4b6",
+            edgecolor="#065c66",
+            linewidth=0.5,
+            zorder=5,
+            label="goal",
+        )
     if number_waypoints:
         # One label per place: a route flown up and back down a branch visits it twice.
         places: dict[tuple[float, float], list[int]] = {}
         for i, p in enumerate(wp):
             places.setdefault((round(p[0], 1), round(p[1], 1)), []).append(i)
         for (x, y), idx in places.items():
-            ax.annotate(",".join(map(str, idx)), (x, y), xytext=(3, 3),
-                        textcoords="offset points", fontsize=5.5, color="#065c66", zorder=6)
+            ax.annotate(
+                ",".join(map(str, idx)),
+                (x, y),
+                xytext=(3, 3),
+                textcoords="offset points",
+                fontsize=5.5,
+                color="#065c66",
+                zorder=6,
+            )
     ax.set_aspect("equal")
     ax.set_xlabel("x [m]")
     ax.set_ylabel("y [m]")
@@ -140,8 +194,14 @@ def plot_world(
         for i, traj in enumerate(trajectories):
             t = np.asarray(traj, dtype=np.float64).reshape(-1, 3)
             label = labels[i] if i < len(labels) else f"trajectory {i}"
-            ax.plot(t[:, 0], t[:, 1], color=colours[(i + 2) % len(colours)], linewidth=1.2,
-                    zorder=7, label=label)
+            ax.plot(
+                t[:, 0],
+                t[:, 1],
+                color=colours[(i + 2) % len(colours)],
+                linewidth=1.2,
+                zorder=7,
+                label=label,
+            )
         ax.set_title(title if title is not None else world.name)
         ax.legend(loc="best", fontsize=7, framealpha=0.85)
         if world.obstacles:

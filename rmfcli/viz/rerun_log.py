@@ -34,9 +34,9 @@ REMOVED_COLOR = (230, 40, 40)
 KEPT_COLOR = (80, 160, 255)
 FEATURE_COLOR = (255, 200, 0)
 WAYPOINT_COLOR = (40, 200, 80)
-# A full 28,800-point cloud costs ≈ 350 KB a frame in an .rrd; every 5th scan keeps a
-# minute of flight near 40 MB. ``cloud_every=1`` logs them all.
-DEFAULT_CLOUD_EVERY = 5
+# A full 28,800-point cloud costs ≈ 350 KB a frame in an .rrd; every 10th scan (1 Hz) keeps a
+# minute of flight near 9 MB (os1-64) or 21 MB (puck-lite). ``cloud_every=1`` logs them all.
+DEFAULT_CLOUD_EVERY = 10
 
 
 class Recorder(Protocol):
@@ -55,7 +55,9 @@ class Recorder(Protocol):
         features_m: FloatArray | None = None,
         scalars: dict[str, float] | None = None,
     ) -> None: ...
-    def log_cloud(self, time_s: float, kept_world: FloatArray, removed_world: FloatArray | None = None) -> None: ...
+    def log_cloud(
+        self, time_s: float, kept_world: FloatArray, removed_world: FloatArray | None = None
+    ) -> None: ...
     def close(self, ok: bool = True) -> Path | None: ...
 
 
@@ -71,10 +73,14 @@ class NullRecorder:
     def log_reference_path(self, path_world: FloatArray) -> None:
         pass
 
-    def log_step(self, time_s: float, position_world: FloatArray, quaternion_xyzw: FloatArray, **_: Any) -> None:
+    def log_step(
+        self, time_s: float, position_world: FloatArray, quaternion_xyzw: FloatArray, **_: Any
+    ) -> None:
         pass
 
-    def log_cloud(self, time_s: float, kept_world: FloatArray, removed_world: FloatArray | None = None) -> None:
+    def log_cloud(
+        self, time_s: float, kept_world: FloatArray, removed_world: FloatArray | None = None
+    ) -> None:
         pass
 
     def close(self, ok: bool = True) -> Path | None:
@@ -85,7 +91,9 @@ def feature_points_body(features_m: FloatArray, params: FeatureParams) -> npt.ND
     """(N·K, 3) one point per ``s_pc`` bin at its distance along the bin's centre, {b} (Fig. 6.5)."""
     from rmfcli.controllers import bin_directions
 
-    return (bin_directions(params) * np.asarray(features_m, dtype=np.float64)[:, None]).astype(np.float32)
+    return (bin_directions(params) * np.asarray(features_m, dtype=np.float64)[:, None]).astype(
+        np.float32
+    )
 
 
 class RerunRecorder:
@@ -139,7 +147,9 @@ class RerunRecorder:
         wp = np.asarray(waypoints_world, dtype=np.float32).reshape(-1, 3)
         self._rec.log(
             "world/waypoints",
-            rr.Points3D(wp, colors=WAYPOINT_COLOR, radii=0.12, labels=[str(i) for i in range(len(wp))]),
+            rr.Points3D(
+                wp, colors=WAYPOINT_COLOR, radii=0.12, labels=[str(i) for i in range(len(wp))]
+            ),
             static=True,
         )
 
@@ -147,7 +157,9 @@ class RerunRecorder:
         rr = self._rr
         self._rec.log(
             "world/reference_path",
-            rr.LineStrips3D([np.asarray(path_world, dtype=np.float32)], colors=WAYPOINT_COLOR, radii=0.03),
+            rr.LineStrips3D(
+                [np.asarray(path_world, dtype=np.float32)], colors=WAYPOINT_COLOR, radii=0.03
+            ),
             static=True,
         )
 
@@ -167,29 +179,49 @@ class RerunRecorder:
         self._trajectory.append(position)
         rec.log(
             "world/rmf",
-            rr.Transform3D(translation=position, quaternion=rr.Quaternion(xyzw=np.asarray(quaternion_xyzw))),
+            rr.Transform3D(
+                translation=position, quaternion=rr.Quaternion(xyzw=np.asarray(quaternion_xyzw))
+            ),
         )
         if lidar_points_body is not None and self._steps % self._cloud_every == 0:
-            rec.log("world/rmf/lidar", rr.Points3D(np.asarray(lidar_points_body, dtype=np.float32), radii=0.02))
+            rec.log(
+                "world/rmf/lidar",
+                rr.Points3D(np.asarray(lidar_points_body, dtype=np.float32), radii=0.02),
+            )
         if features_m is not None:
             rec.log(
                 "world/rmf/features",
-                rr.Points3D(feature_points_body(features_m, self._features), colors=FEATURE_COLOR, radii=0.08),
+                rr.Points3D(
+                    feature_points_body(features_m, self._features),
+                    colors=FEATURE_COLOR,
+                    radii=0.08,
+                ),
             )
         for name, value in (scalars or {}).items():
             self._series_t[name].append(float(time_s))
             self._series_v[name].append(float(value))
         self._steps += 1
 
-    def log_cloud(self, time_s: float, kept_world: FloatArray, removed_world: FloatArray | None = None) -> None:
+    def log_cloud(
+        self, time_s: float, kept_world: FloatArray, removed_world: FloatArray | None = None
+    ) -> None:
         rr, rec = self._rr, self._rec
         if self._clouds % self._cloud_every == 0:
             rec.set_time(TIMELINE, duration=float(time_s))
-            rec.log("world/cloud/kept", rr.Points3D(np.asarray(kept_world, dtype=np.float32), colors=KEPT_COLOR, radii=0.02))
+            rec.log(
+                "world/cloud/kept",
+                rr.Points3D(
+                    np.asarray(kept_world, dtype=np.float32), colors=KEPT_COLOR, radii=0.02
+                ),
+            )
             if removed_world is not None:
                 rec.log(
                     "world/cloud/removed",
-                    rr.Points3D(np.asarray(removed_world, dtype=np.float32), colors=REMOVED_COLOR, radii=0.03),
+                    rr.Points3D(
+                        np.asarray(removed_world, dtype=np.float32),
+                        colors=REMOVED_COLOR,
+                        radii=0.03,
+                    ),
                 )
         self._clouds += 1
 
