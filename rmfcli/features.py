@@ -142,7 +142,10 @@ def pointcloud_features(points_body: FloatArray, params: FeatureParams) -> npt.N
     if len(x):
         r2 = x * x + y * y + z * z
         bins = _bins(x, y, z, params, invalid=params.size)
-        bins[~np.isfinite(r2)] = params.size
+        bad = ~np.isfinite(r2)
+        if bad.any():
+            bins[bad] = params.size
+            r2[bad] = 0.0
         np.minimum.at(out, bins, r2)
     return np.sqrt(np.minimum(out[: params.size], max_r2))
 
