@@ -80,3 +80,7 @@ def main() -> None:
 # Commands live in their own modules and register themselves on ``cli``; importing them here
 # is cheap because each imports its heavy dependencies inside the command body.
 from rmfcli import commands as _commands  # noqa: E402,F401
+
+
+if __name__ == "__main__":
+    main()

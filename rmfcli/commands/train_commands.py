@@ -63,6 +63,13 @@ def _positive(ctx: click.Context, param: click.Parameter, value: int | None) -> 
     help="Evaluation episodes after each stage (default 100).",
 )
 @click.option(
+    "--checkpoint-steps",
+    type=int,
+    default=None,
+    callback=_positive,
+    help="A resumable checkpoint every this many steps (default 10,000).",
+)
+@click.option(
     "--keep-buffer/--no-keep-buffer", default=None, help="Carry the replay buffer across stages."
 )
 @click.option(
@@ -100,6 +107,7 @@ def train(
     num_envs: int | None,
     demo_steps: int | None,
     eval_episodes: int | None,
+    checkpoint_steps: int | None,
     keep_buffer: bool | None,
     init_policy: Path | None,
     out: Path | None,
@@ -142,6 +150,7 @@ def train(
         seed=seed,
         num_envs=num_envs,
         eval_episodes=eval_episodes,
+        checkpoint_steps=checkpoint_steps,
         keep_buffer=keep_buffer,
     )
     if demo_steps is not None:

@@ -1,0 +1,5 @@
+"""``python -m rmfcli``."""
+
+from rmfcli.cli import main
+
+main()

@@ -1,0 +1,209 @@
+"""``rmfcli train``: short runs that save, reload and act; resume; policy files; bad input."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from click.testing import CliRunner
+
+from rmfcli.cli import cli
+from rmfcli.errors import PolicyError
+from rmfcli.features import FeatureParams
+from rmfcli.rl.config import preset_config
+from rmfcli.rl.policy_file import load_policy
+from rmfcli.rl.train import train
+
+pytestmark = pytest.mark.slow
+
+
+def tiny(controller: str, stages: tuple[int, ...], **kw: object) -> object:
+    cfg = preset_config(
+        "default", controller, stages, steps=300, eval_episodes=2, checkpoint_steps=150
+    )  # type: ignore[arg-type]
+    cfg = replace(
+        cfg, expert=replace(cfg.expert, demo_steps=300, bc_epochs=3, critic_warmup_updates=50)
+    )
+    return replace(cfg, algo=replace(cfg.algo, learning_starts=0, buffer_size=5000), **kw)
+
+
+@pytest.fixture(scope="module")
+def oa_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    out = tmp_path_factory.mktemp("oa")
+    train(tiny("oa", (1,)), out, log=lambda _: None, show_progress=False)  # type: ignore[arg-type]
+    return out
+
+
+@pytest.fixture(scope="module")
+def tracking_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    out = tmp_path_factory.mktemp("tracking")
+    train(tiny("tracking", (1,)), out, log=lambda _: None, show_progress=False)  # type: ignore[arg-type]
+    return out
+
+
+@pytest.mark.parametrize(("run", "size"), [("oa_run", 30), ("tracking_run", 7)])
+def test_a_short_run_saves_a_policy_that_reloads_and_acts(
+    run: str, size: int, request: pytest.FixtureRequest
+) -> None:
+    out: Path = request.getfixturevalue(run)
+    for name in (
+        "config.yaml",
+        "policy.pt",
+        "stage-1/policy.pt",
+        "stage-1/eval.json",
+        "checkpoint/model.zip",
+    ):
+        assert (out / name).is_file(), name
+    policy = load_policy(out / "policy.pt")
+    assert policy.metadata["observation_size"] == size
+    assert policy.metadata["steps"] >= 300 and policy.metadata["preset"] == "default"
+    obs = np.random.default_rng(0).normal(size=(size,)).astype(np.float32)
+    action = policy(obs)
+    assert action.shape == (3,) and np.all(np.abs(action) <= 1)
+    evaluation = json.loads((out / "stage-1" / "eval.json").read_text())
+    assert evaluation["episodes"] == 2 and 0 <= evaluation["success_rate"] <= 1
+    assert list(out.glob("logs/events.out.tfevents.*")), "TensorBoard log missing"
+
+
+def test_torchscript_actor_matches_the_stable_baselines3_actor(oa_run: Path) -> None:
+    from rmfcli.rl.factory import env_config, load_model, make_expert, make_vec_env
+
+    cfg = tiny("oa", (1,))
+    env_cfg = env_config(cfg, 1)  # type: ignore[arg-type]
+    venv = make_vec_env(env_cfg, 1, seed=0)
+    model = load_model(
+        cfg, str(oa_run / "checkpoint" / "model.zip"), venv, make_expert(cfg, env_cfg)
+    )  # type: ignore[arg-type]
+    policy = load_policy(oa_run / "policy.pt")
+    rng = np.random.default_rng(1)
+    batch = np.concatenate(
+        [rng.normal(0, 3, (64, 6)), rng.uniform(0.3, 20, (64, 24))], axis=1
+    ).astype(np.float32)
+    scripted = policy(batch)
+    with torch.no_grad():
+        reference = model.actor(torch.as_tensor(batch)).numpy()
+    venv.close()
+    assert scripted.shape == (64, 3) and np.all(np.abs(scripted) <= 1)
+    np.testing.assert_allclose(scripted, reference, atol=1e-6)
+
+
+def test_a_policy_refuses_other_features(oa_run: Path) -> None:
+    policy = load_policy(oa_run / "policy.pt")
+    policy.check_compatible("oa", FeatureParams())
+    with pytest.raises(PolicyError, match=r"sectors 8 \(policy\) vs 4"):
+        policy.check_compatible("oa", FeatureParams(sectors=4), source="replay")
+    with pytest.raises(PolicyError, match="task oa"):
+        policy.check_compatible("tracking")
+
+
+def test_init_of_a_tracking_policy_into_obstacle_avoidance_is_refused(
+    tracking_run: Path, tmp_path: Path
+) -> None:
+    result = CliRunner().invoke(
+        cli,
+        [
+            "train",
+            "--stage",
+            "1",
+            "--steps",
+            "10",
+            "--init",
+            str(tracking_run / "policy.pt"),
+            "--out",
+            str(tmp_path / "r"),
+        ],
+    )
+    assert result.exit_code == 2
+    lines = (
+        result.stderr.strip().splitlines() if result.stderr else result.output.strip().splitlines()
+    )
+    assert len(lines) == 1 and "task tracking (policy) vs oa" in lines[0]
+
+
+def test_thesis_preset_print_config() -> None:
+    result = CliRunner().invoke(
+        cli, ["train", "--preset", "thesis", "--stage", "2", "--print-config"]
+    )
+    assert result.exit_code == 0, result.output
+    import yaml
+
+    doc = yaml.safe_load(result.output)
+    algo, stage = doc["algo"], doc["resolved"]["stage 2"]
+    assert (
+        algo["name"],
+        algo["learning_rate"],
+        algo["batch_size"],
+        algo["gamma"],
+        algo["tau"],
+    ) == ("ddpg", 1e-5, 32, 0.99, 0.001)
+    assert algo["action_noise_std"] == 0.1 and algo["net_arch"] == [64, 64]
+    assert stage["epochs"] == 500 and stage["steps"] == 1_000_000 and stage["delta_max_m"] == 5.0
+    reward = stage["reward"]
+    assert reward["r_goal"] == 20 and reward["r_collision"] == 20
+    assert reward["sigma_stack"] == [0.16, 0.21, 0.16] and reward["delta_r_m"] == 0.30
+
+
+@pytest.mark.parametrize(
+    ("args", "needle"),
+    [
+        (["--stage", "5"], "--stage"),
+        (["--steps", "0"], "--steps"),
+        (["--steps", "-3"], "--steps"),
+        (["--resume", "/nonexistent/run"], "not a training run"),
+    ],
+)
+def test_bad_input_is_one_line_and_exit_2(args: list[str], needle: str) -> None:
+    result = CliRunner().invoke(cli, ["train", *args])
+    assert result.exit_code == 2
+    err = result.stderr.strip().splitlines()
+    assert len(err) == 1 and needle in err[0] and "Traceback" not in result.output
+
+
+def test_resume_after_a_kill_continues_the_step_count(tmp_path: Path) -> None:
+    out = tmp_path / "run"
+    cmd = [
+        sys.executable,
+        "-m",
+        "rmfcli",
+        "train",
+        "--stage",
+        "1",
+        "--steps",
+        "1200",
+        "--demo-steps",
+        "200",
+        "--eval-episodes",
+        "1",
+        "--checkpoint-steps",
+        "200",
+        "--out",
+        str(out),
+        "--no-progress",
+    ]
+    proc = subprocess.Popen(
+        cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True
+    )
+    state = out / "checkpoint" / "state.json"
+    deadline = time.time() + 240
+    while not state.exists() and time.time() < deadline and proc.poll() is None:
+        time.sleep(0.2)
+    assert state.exists(), "no checkpoint written"
+    os.killpg(proc.pid, signal.SIGKILL)
+    proc.wait()
+    killed_at = json.loads(state.read_text())["num_timesteps"]
+    assert 0 < killed_at < 1200
+    assert not (out / "policy.pt").exists()
+    result = CliRunner().invoke(cli, ["train", "--resume", str(out), "--no-progress"])
+    assert result.exit_code == 0, result.output
+    assert f"resuming {out} at step {killed_at}" in result.output
+    assert json.loads((out / "stage-1" / "eval.json").read_text())["global_step"] == 1200
+    assert load_policy(out / "policy.pt").metadata["steps"] == 1200
