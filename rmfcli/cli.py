@@ -81,6 +81,5 @@ def main() -> None:
 # is cheap because each imports its heavy dependencies inside the command body.
 from rmfcli import commands as _commands  # noqa: E402,F401
 
-
 if __name__ == "__main__":
     main()

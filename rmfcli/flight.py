@@ -6,6 +6,7 @@ observation to an action (a ``PotentialFieldController``, a loaded policy).
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -33,6 +34,10 @@ class FlightResult:
         decision_ms: mean wall time of one controller call, milliseconds.
         trajectory: (T, 3) positions, metres, {w}.
         reward: sum of the rewards.
+        mean_path_deviation_m / max_path_deviation_m: distance of the trajectory's points to
+            the reference polyline, metres (NaN when no reference was given).
+        collision_steps: steps at which the RMF touched something (or, in a replay, came
+            within its radius of a recorded point; a replay does not stop there).
     """
 
     success: bool
@@ -45,6 +50,40 @@ class FlightResult:
     decision_ms: float
     reward: float
     trajectory: npt.NDArray[np.float64] = field(repr=False)
+    mean_path_deviation_m: float = math.nan
+    max_path_deviation_m: float = math.nan
+    collision_steps: list[int] = field(default_factory=list)
+
+
+def polyline_distance(
+    points: npt.ArrayLike, polyline: npt.ArrayLike, chunk: int = 4096
+) -> npt.NDArray[np.float64]:
+    """Distance of each point to a polyline (its segments, ends included).
+
+    Args:
+        points: (T, 3) metres.
+        polyline: (P, 3) vertices, metres, same frame; P ≥ 1.
+
+    Returns:
+        (T,) metres.
+    """
+    pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    line = np.asarray(polyline, dtype=np.float64).reshape(-1, 3)
+    if len(line) == 0:
+        raise ValueError("the reference polyline has no vertices")
+    if len(line) == 1:
+        return np.asarray(np.linalg.norm(pts - line[0], axis=1))
+    a, ab = line[:-1], np.diff(line, axis=0)
+    ab2 = np.maximum(np.einsum("ij,ij->i", ab, ab), 1e-18)
+    out = np.empty(len(pts))
+    # Chunks bound the (T, S, 3) temporary: a long flight along a long path stays small.
+    step = max(1, chunk // max(len(a), 1))
+    for i in range(0, len(pts), step):
+        p = pts[i : i + step, None, :] - a[None]
+        u = np.clip(np.einsum("tsj,sj->ts", p, ab) / ab2, 0.0, 1.0)
+        d = p - u[..., None] * ab[None]
+        out[i : i + step] = np.sqrt(np.einsum("tsj,tsj->ts", d, d).min(axis=1))
+    return out
 
 
 def fly_episode(
@@ -53,8 +92,17 @@ def fly_episode(
     *,
     seed: int | None = None,
     recorder: Recorder | None = None,
+    reference_path: npt.ArrayLike | None = None,
 ) -> FlightResult:
-    """Reset ``env`` (an ``RmfEnv``, unwrapped) and fly until it terminates or truncates."""
+    """Reset ``env`` and fly until it terminates or truncates.
+
+    ``env`` is an ``RmfEnv`` (unwrapped) or anything with its interface — ``reset``, ``step``
+    with the same ``info`` keys, ``lidar_points_body()``, ``features``, ``waypoints`` — such as
+    ``rmfcli.replay.ReplayEnv``. An env with a ``log_frame(recorder)`` method logs its own
+    extra data (a replay's recorded cloud) after each step. ``decision_ms`` is the controller's
+    time plus, where the env reports it in ``info["features_ms"]``, the feature extraction.
+    ``reference_path`` (P, 3), {w}, gives the path deviation figures.
+    """
     recorder = recorder or NullRecorder()
     obs, info = env.reset(seed=seed)
     if hasattr(controller, "reset"):
@@ -64,6 +112,8 @@ def fly_episode(
     decision_s = 0.0
     steps = 0
     total_reward = 0.0
+    collision_steps: list[int] = []
+    log_frame = getattr(env, "log_frame", None)
     done = False
     while not done:
         t0 = time.perf_counter()
@@ -73,6 +123,9 @@ def fly_episode(
         steps += 1
         total_reward += reward
         done = terminated or truncated
+        decision_s += 1e-3 * float(info.get("features_ms", 0.0))
+        if info["collision"]:
+            collision_steps.append(steps)
         positions.append(info["position"])
         min_clearance = min(min_clearance, info["min_distance"])
         recorder.log_step(
@@ -90,10 +143,15 @@ def fly_episode(
                 "speed": float(np.linalg.norm(info["velocity"])),
             },
         )
+        if log_frame is not None:
+            log_frame(recorder)
     trajectory = np.asarray(positions)
+    deviation = (
+        polyline_distance(trajectory, reference_path) if reference_path is not None else None
+    )
     return FlightResult(
         success=bool(info["reached"]),
-        collision=bool(info["collision"]),
+        collision=bool(collision_steps),
         waypoints_reached=int(info["waypoints_reached"]),
         waypoints_total=len(env.waypoints),
         time_s=float(info["time_s"]),
@@ -102,4 +160,7 @@ def fly_episode(
         decision_ms=1e3 * decision_s / max(steps, 1),
         reward=total_reward,
         trajectory=trajectory,
+        mean_path_deviation_m=float(deviation.mean()) if deviation is not None else math.nan,
+        max_path_deviation_m=float(deviation.max()) if deviation is not None else math.nan,
+        collision_steps=collision_steps,
     )

@@ -40,7 +40,14 @@ DEFAULT_CLOUD_EVERY = 10
 
 
 class Recorder(Protocol):
-    """What a flying command logs; ``NullRecorder`` and ``RerunRecorder`` implement it."""
+    """What a flying command logs; ``NullRecorder`` and ``RerunRecorder`` implement it.
+
+    ``cloud_every`` is the rate of full clouds: ``log_step`` logs the LiDAR scan itself at
+    every n-th step; whoever calls ``log_cloud`` asks ``cloud_every`` first (0: never), so
+    no cloud is transformed into {w} for a recording that would drop it.
+    """
+
+    cloud_every: int
 
     def log_world_mesh(self, vertices: FloatArray, triangles: npt.NDArray[np.integer]) -> None: ...
     def log_waypoints(self, waypoints_world: FloatArray) -> None: ...
@@ -63,6 +70,8 @@ class Recorder(Protocol):
 
 class NullRecorder:
     """Logs nothing; used when no ``--record`` is given."""
+
+    cloud_every = 0
 
     def log_world_mesh(self, vertices: FloatArray, triangles: npt.NDArray[np.integer]) -> None:
         pass
@@ -103,7 +112,8 @@ class RerunRecorder:
         path: the ``.rrd`` to write.
         application: rerun application id.
         features: layout of the feature points.
-        cloud_every: log every n-th LiDAR scan / recorded cloud (others are skipped).
+        cloud_every: log the LiDAR scan of every n-th step (others are skipped); callers of
+            ``log_cloud`` follow the same rate (``--cloud-every`` of the flying commands).
     """
 
     def __init__(
@@ -122,7 +132,7 @@ class RerunRecorder:
         self._rec = rr.RecordingStream(application)
         self._rec.save(str(self._part))
         self._features = features or FeatureParams()
-        self._cloud_every = max(1, int(cloud_every))
+        self.cloud_every = max(1, int(cloud_every))
         self._steps = 0
         self._clouds = 0
         self._trajectory: list[FloatArray] = []
@@ -183,7 +193,7 @@ class RerunRecorder:
                 translation=position, quaternion=rr.Quaternion(xyzw=np.asarray(quaternion_xyzw))
             ),
         )
-        if lidar_points_body is not None and self._steps % self._cloud_every == 0:
+        if lidar_points_body is not None and self._steps % self.cloud_every == 0:
             rec.log(
                 "world/rmf/lidar",
                 rr.Points3D(np.asarray(lidar_points_body, dtype=np.float32), radii=0.02),
@@ -205,24 +215,23 @@ class RerunRecorder:
     def log_cloud(
         self, time_s: float, kept_world: FloatArray, removed_world: FloatArray | None = None
     ) -> None:
+        """A recorded cloud in {w}: kept points blue, removed outliers red (Fig. 6.3).
+
+        Logged whenever called; the caller keeps to ``cloud_every``.
+        """
         rr, rec = self._rr, self._rec
-        if self._clouds % self._cloud_every == 0:
-            rec.set_time(TIMELINE, duration=float(time_s))
+        rec.set_time(TIMELINE, duration=float(time_s))
+        rec.log(
+            "world/cloud/kept",
+            rr.Points3D(np.asarray(kept_world, dtype=np.float32), colors=KEPT_COLOR, radii=0.02),
+        )
+        if removed_world is not None:
             rec.log(
-                "world/cloud/kept",
+                "world/cloud/removed",
                 rr.Points3D(
-                    np.asarray(kept_world, dtype=np.float32), colors=KEPT_COLOR, radii=0.02
+                    np.asarray(removed_world, dtype=np.float32), colors=REMOVED_COLOR, radii=0.03
                 ),
             )
-            if removed_world is not None:
-                rec.log(
-                    "world/cloud/removed",
-                    rr.Points3D(
-                        np.asarray(removed_world, dtype=np.float32),
-                        colors=REMOVED_COLOR,
-                        radii=0.03,
-                    ),
-                )
         self._clouds += 1
 
     def close(self, ok: bool = True) -> Path | None:
