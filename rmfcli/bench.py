@@ -7,6 +7,7 @@ between numbers of the same run.
 
 from __future__ import annotations
 
+import functools
 import json
 import os
 import platform
@@ -77,7 +78,7 @@ def bench_features(repeats: int = 200) -> dict[str, Any]:
         d = get_profile(profile).directions_body()
         pts = (d * rng.uniform(0.3, 20.0, (len(d), 1))).astype(np.float32)
         out[f"cloud_{len(d)}_us"] = 1e6 * _median_time_s(
-            lambda p=pts: pointcloud_features(p, params), repeats // 4
+            functools.partial(pointcloud_features, pts, params), repeats // 4
         )
     return out
 

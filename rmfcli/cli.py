@@ -51,7 +51,7 @@ class OneLineErrors(click.Group):
     """A click group whose usage errors (a bad option value, a missing argument) are one line
     on stderr and exit code 2, like every other error of rmfcli."""
 
-    def main(self, *args: Any, **kwargs: Any) -> Any:  # type: ignore[override]
+    def main(self, *args: Any, **kwargs: Any) -> Any:
         kwargs["standalone_mode"] = False
         try:
             return super().main(*args, **kwargs)

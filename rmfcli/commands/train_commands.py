@@ -135,7 +135,7 @@ def train(
             raise ConfigError(
                 "--session is for --controller tracking; use --stage for obstacle avoidance"
             )
-        stages = (1, 2, 3, 4) if stage == "all" else (int(stage),)
+        stages: tuple[int, ...] = (1, 2, 3, 4) if stage == "all" else (int(stage),)
     else:
         stages = (1, 2) if session in (None, "all") else (int(session),)
     from dataclasses import replace
@@ -144,8 +144,8 @@ def train(
 
     cfg = preset_config(
         preset,
-        controller,
-        stages,  # type: ignore[arg-type]
+        "oa" if controller == "oa" else "tracking",
+        stages,
         steps=epochs * 2000 if epochs is not None else steps,
         seed=seed,
         num_envs=num_envs,

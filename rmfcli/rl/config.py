@@ -185,7 +185,8 @@ def config_from_dict(data: dict[str, Any]) -> TrainConfig:
         data["steps_per_stage"] = {
             int(k): int(v) for k, v in (data["steps_per_stage"] or {}).items()
         }
-    return _build(TrainConfig, data, "the config")  # type: ignore[no-any-return]
+    cfg: TrainConfig = _build(TrainConfig, data, "the config")
+    return cfg
 
 
 def preset_config(

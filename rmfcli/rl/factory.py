@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import functools
+from collections.abc import Callable
 from dataclasses import replace
 from typing import Any
 
@@ -42,7 +43,7 @@ def make_vec_env(env_cfg: EnvConfig, num_envs: int, seed: int) -> Any:
     """
     from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecMonitor
 
-    fns = [functools.partial(_make_env, env_cfg) for _ in range(num_envs)]
+    fns: list[Callable[[], Any]] = [functools.partial(_make_env, env_cfg) for _ in range(num_envs)]
     venv = DummyVecEnv(fns) if num_envs == 1 else SubprocVecEnv(fns, start_method="forkserver")
     venv.seed(seed)
     return VecMonitor(venv, info_keywords=("is_success", "collision"))

@@ -42,7 +42,8 @@ class FixedNormalizer(BaseFeaturesExtractor):
         self.register_buffer("inv_scale", torch.as_tensor(1.0 / s))
 
     def forward(self, observations: torch.Tensor) -> torch.Tensor:
-        return torch.clamp(observations * self.inv_scale, -10.0, 10.0)
+        inv_scale: torch.Tensor = self.inv_scale  # type: ignore[assignment]
+        return torch.clamp(observations * inv_scale, -10.0, 10.0)
 
 
 class ExportedActor(nn.Module):
@@ -75,4 +76,5 @@ class _PlainNormalizer(nn.Module):
         self.register_buffer("inv_scale", inv_scale)
 
     def forward(self, observations: torch.Tensor) -> torch.Tensor:
-        return torch.clamp(observations * self.inv_scale, -10.0, 10.0)
+        inv_scale: torch.Tensor = self.inv_scale  # type: ignore[assignment]
+        return torch.clamp(observations * inv_scale, -10.0, 10.0)

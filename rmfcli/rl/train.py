@@ -295,7 +295,7 @@ def train(
                 callback=callbacks,
                 reset_num_timesteps=False,
                 log_interval=None,
-            )  # type: ignore[arg-type]
+            )
         wall = time.perf_counter() - t0
         stage_dir = out / f"stage-{stage}"
         policy_path = _export(model, cfg, env_cfg, stage, stage_dir / "policy.pt")

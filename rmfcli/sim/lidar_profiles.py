@@ -44,7 +44,9 @@ class LidarProfile:
 
     def azimuths_rad(self) -> npt.NDArray[np.float64]:
         """(azimuth_steps,) azimuth of each column, radians, in [0, 2π)."""
-        return np.arange(self.azimuth_steps) * (2.0 * math.pi / self.azimuth_steps)
+        return np.arange(self.azimuth_steps, dtype=np.float64) * (
+            2.0 * math.pi / self.azimuth_steps
+        )
 
     def directions_body(self) -> npt.NDArray[np.float64]:
         """(rays, 3) unit ray directions in the body frame, column-major (azimuth outer).
@@ -61,7 +63,7 @@ class LidarProfile:
             ],
             axis=-1,
         )
-        return d.reshape(-1, 3)
+        return np.asarray(d.reshape(-1, 3), dtype=np.float64)
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)

@@ -33,8 +33,8 @@ class MeshRaycaster:
         self._scene = o3d.t.geometry.RaycastingScene(nthreads=threads)
         if len(triangles):
             self._scene.add_triangles(
-                o3d.core.Tensor(np.ascontiguousarray(vertices, dtype=np.float32)),
-                o3d.core.Tensor(np.ascontiguousarray(triangles, dtype=np.uint32)),
+                o3d.core.Tensor.from_numpy(np.ascontiguousarray(vertices, dtype=np.float32)),
+                o3d.core.Tensor.from_numpy(np.ascontiguousarray(triangles, dtype=np.uint32)),
             )
         self._rays = np.empty((0, 6), dtype=np.float32)
 

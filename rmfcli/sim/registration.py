@@ -13,7 +13,7 @@ def _make(task: str) -> Any:
 
         if task == "tracking" and "session" in kwargs:
             kwargs["stage"] = kwargs.pop("session")
-        return RmfEnv(task=task, **kwargs)  # type: ignore[arg-type]
+        return RmfEnv(task=task, **kwargs)
 
     return factory
 
