@@ -5,8 +5,6 @@ observations and needs nothing else: goal errors and velocities are divided by t
 magnitudes, LiDAR distances by the feature's max range.
 """
 
-from __future__ import annotations
-
 from typing import Any
 
 import gymnasium as gym
@@ -30,6 +28,8 @@ def observation_scale(task: str, feature_size: int, max_range_m: float) -> np.nd
 class FixedNormalizer(BaseFeaturesExtractor):
     """obs / scale, clipped to ±10: a features extractor for stable-baselines3 policies."""
 
+    inv_scale: torch.Tensor  # a registered buffer
+
     def __init__(self, observation_space: gym.spaces.Box, scale: list[float] | None = None) -> None:
         super().__init__(observation_space, features_dim=int(observation_space.shape[0]))
         s = (
@@ -42,8 +42,7 @@ class FixedNormalizer(BaseFeaturesExtractor):
         self.register_buffer("inv_scale", torch.as_tensor(1.0 / s))
 
     def forward(self, observations: torch.Tensor) -> torch.Tensor:
-        inv_scale: torch.Tensor = self.inv_scale  # type: ignore[assignment]
-        return torch.clamp(observations * inv_scale, -10.0, 10.0)
+        return torch.clamp(observations * self.inv_scale, -10.0, 10.0)
 
 
 class ExportedActor(nn.Module):
@@ -71,10 +70,11 @@ def export_actor(sb3_actor: Any) -> torch.jit.ScriptModule:
 class _PlainNormalizer(nn.Module):
     """The ``FixedNormalizer`` without its stable-baselines3 base, for scripting."""
 
+    inv_scale: torch.Tensor  # a registered buffer
+
     def __init__(self, inv_scale: torch.Tensor) -> None:
         super().__init__()
         self.register_buffer("inv_scale", inv_scale)
 
     def forward(self, observations: torch.Tensor) -> torch.Tensor:
-        inv_scale: torch.Tensor = self.inv_scale  # type: ignore[assignment]
-        return torch.clamp(observations * inv_scale, -10.0, 10.0)
+        return torch.clamp(observations * self.inv_scale, -10.0, 10.0)
