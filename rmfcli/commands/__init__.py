@@ -2,6 +2,7 @@
 
 from rmfcli.commands import (
     data_commands,  # noqa: F401
+    fly_commands,  # noqa: F401
     sim_commands,  # noqa: F401
     train_commands,  # noqa: F401
     world_commands,  # noqa: F401

@@ -1,0 +1,497 @@
+"""Commands that fly: ``evaluate`` (the evaluation worlds) and ``replay`` (recorded LiDAR)."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import click
+
+from rmfcli.cli import cli, user_errors
+
+if TYPE_CHECKING:
+    from rmfcli.sim.lidar import LidarNoise
+
+DEFAULT_POLICY = Path("policies/oa.pt")
+NOISE_KEYS = {
+    "range": "range_std_m",
+    "dropout": "dropout_prob",
+    "mist": "spurious_prob",
+    "mist-range": "spurious_max_range_m",
+}
+
+POLICY = click.option(
+    "--policy",
+    "policy_path",
+    type=click.Path(dir_okay=False, path_type=Path),
+    default=None,
+    help="A policy file from `rmfcli train`.",
+)
+CONTROLLER = click.option(
+    "--controller",
+    type=click.Choice(["potential-field"]),
+    default=None,
+    help="Fly the non-learned baseline instead of a policy.",
+)
+RECORD = click.option(
+    "--record",
+    "record_path",
+    type=click.Path(dir_okay=False, path_type=Path),
+    default=None,
+    help="Write a rerun recording (.rrd).",
+)
+JSON_OUT = click.option(
+    "--json",
+    "json_path",
+    type=click.Path(dir_okay=False, path_type=Path),
+    default=None,
+    help="Write the full report as JSON.",
+)
+CLOUD_EVERY = click.option(
+    "--cloud-every",
+    type=click.IntRange(min=1),
+    default=None,
+    help="Log every n-th full cloud in the recording (default 10, i.e. 1 Hz; 1 logs them all: "
+    "≈ 350 KB a 28,800-point frame).",
+)
+
+
+def parse_lidar_noise(text: str | None) -> LidarNoise:
+    """``range=0.02,dropout=0.05,mist=0.01,mist-range=2`` (or the field names) → ``LidarNoise``."""
+    from rmfcli.errors import ConfigError
+    from rmfcli.sim.lidar import LidarNoise
+
+    if not text:
+        return LidarNoise()
+    values: dict[str, float] = {}
+    fields = set(NOISE_KEYS.values())
+    for item in text.split(","):
+        key, sep, value = item.partition("=")
+        key = key.strip()
+        name = NOISE_KEYS.get(key, key)
+        if not sep or name not in fields:
+            raise ConfigError(
+                f"--lidar-noise {text!r}: expected KEY=VALUE pairs, keys "
+                f"{', '.join(NOISE_KEYS)} (e.g. range=0.02,dropout=0.05)"
+            )
+        try:
+            values[name] = float(value)
+        except ValueError:
+            raise ConfigError(f"--lidar-noise: {key}={value!r} is not a number") from None
+    return LidarNoise(**values)
+
+
+def _write_json(path: Path | None, data: Any) -> None:
+    if path is None:
+        return
+    from rmfcli.bags.pipelines import write_json
+
+    write_json(path, _finite(data))
+
+
+def _finite(data: Any) -> Any:
+    """JSON has no infinity or NaN: they become null."""
+    if isinstance(data, float) and not math.isfinite(data):
+        return None
+    if isinstance(data, dict):
+        return {k: _finite(v) for k, v in data.items()}
+    if isinstance(data, list):
+        return [_finite(v) for v in data]
+    return data
+
+
+def _fmt(value: Any, spec: str = ".2f") -> str:
+    return "—" if value is None else format(value, spec)
+
+
+# -- evaluate ---------------------------------------------------------------------------------
+
+
+@cli.command()
+@POLICY
+@CONTROLLER
+@click.option(
+    "--world",
+    "world_names",
+    multiple=True,
+    default=("all",),
+    show_default=True,
+    help="Bundled world name, YAML file, or `all`; repeat for several.",
+)
+@click.option("--episodes", type=click.IntRange(min=1), default=10, show_default=True)
+@click.option("--seed", type=int, default=0, show_default=True)
+@click.option(
+    "--spawn-jitter",
+    type=click.FloatRange(min=0.0),
+    default=0.2,
+    show_default=True,
+    help="Uniform jitter of the start per axis, metres.",
+)
+@click.option(
+    "--lidar-noise",
+    default=None,
+    help="LiDAR corruption, e.g. range=0.02,dropout=0.05,mist=0.01 (metres / probabilities).",
+)
+@RECORD
+@JSON_OUT
+@click.option(
+    "--plot",
+    "plot_dir",
+    type=click.Path(file_okay=False, path_type=Path),
+    default=None,
+    help="Write a top view per world with the flown trajectories into this folder.",
+)
+@CLOUD_EVERY
+@user_errors
+def evaluate(
+    policy_path: Path | None,
+    controller: str | None,
+    world_names: tuple[str, ...],
+    episodes: int,
+    seed: int,
+    spawn_jitter: float,
+    lidar_noise: str | None,
+    record_path: Path | None,
+    json_path: Path | None,
+    plot_dir: Path | None,
+    cloud_every: int | None,
+) -> None:
+    """Fly the evaluation worlds' waypoints in order and report per world and overall.
+
+    With --record and several worlds, the first episode of each world goes to
+    STEM-WORLD.rrd beside the given path.
+    """
+    from rmfcli.evaluate import controller_spec
+    from rmfcli.evaluate import evaluate as run_evaluation
+    from rmfcli.sim.world_file import bundled_worlds, load_world
+
+    noise = parse_lidar_noise(lidar_noise)
+    spec = controller_spec(policy_path, controller == "potential-field")
+    names: list[str] = []
+    for name in world_names:
+        names += bundled_worlds() if name == "all" else [name]
+    worlds = [load_world(n) for n in dict.fromkeys(names)]
+    if record_path is not None and record_path.suffix != ".rrd":
+        from rmfcli.errors import ConfigError
+
+        raise ConfigError(f"--record {record_path}: a rerun recording ends in .rrd")
+    report = run_evaluation(
+        worlds,
+        spec,
+        episodes=episodes,
+        seed=seed,
+        lidar_noise=noise,
+        spawn_jitter_m=spawn_jitter,
+        record=record_path,
+        plot_dir=plot_dir,
+        cloud_every=cloud_every,
+        progress=lambda w, i, n: click.echo(f"{w}: episode {i + 1}/{n}", err=True),
+    )
+    _write_json(json_path, report)
+    _print_evaluation(report)
+    for path in report["recordings"]:
+        click.echo(f"wrote {path} — open it with: rerun {path}")
+    for path in report["plots"]:
+        click.echo(f"wrote {path}")
+    if json_path is not None:
+        click.echo(f"wrote {json_path}")
+
+
+def _print_evaluation(report: dict[str, Any]) -> None:
+    from rich.console import Console
+    from rich.table import Table
+
+    table = Table(
+        title=f"{report['controller']}: {report['episodes']} episodes per world, seed "
+        f"{report['seed']}",
+        title_justify="left",
+    )
+    for col in (
+        "world",
+        "success",
+        "collisions",
+        "waypoints",
+        "time [s]",
+        "path [m]",
+        "dev. mean/max [m]",
+        "min clear. [m]",
+        "decision [ms]",
+    ):
+        table.add_column(col, justify="left" if col == "world" else "right")
+    rows = [*report["worlds"].items(), ("overall", report["overall"])]
+    for name, w in rows:
+        wp = _fmt(w["waypoints_reached"], ".1f")
+        if "waypoints_total" in w:
+            wp += f"/{w['waypoints_total']}"
+        table.add_row(
+            f"[bold]{name}[/]" if name == "overall" else name,
+            f"{100 * w['success_rate']:.0f} % ({w['successes']}/{w['episodes']})",
+            str(w["collisions"]),
+            wp,
+            _fmt(w["time_s"], ".1f"),
+            _fmt(w["path_length_m"], ".1f"),
+            f"{_fmt(w['mean_path_deviation'])}/{_fmt(w['max_path_deviation'])}",
+            _fmt(w["min_clearance"]),
+            _fmt(w["decision_ms"], ".3f"),
+        )
+    Console().print(table)
+
+
+# -- replay -----------------------------------------------------------------------------------
+
+
+@cli.command()
+@click.argument("bag", required=False, type=click.Path(path_type=Path))
+@POLICY
+@CONTROLLER
+@click.option("--cloud-topic", default=None, help="PointCloud2 topic (default: the only one).")
+@click.option("--pose-topic", default=None, help="Odometry / PoseStamped / TFMessage topic.")
+@click.option("--path-topic", default=None, help="nav_msgs/Path or PoseArray topic.")
+@click.option("--sor-k", type=int, default=40, show_default=True, help="SOR neighbours k.")
+@click.option("--sor-n", type=float, default=0.01, show_default=True, help="SOR std ratio n.")
+@click.option(
+    "--sor-semantics",
+    default="open3d",
+    show_default=True,
+    help="open3d: k counts the point itself; pcl: k besides it (docs/data.md).",
+)
+@click.option("--no-filter", is_flag=True, help="Feed the scans unfiltered (no SOR).")
+@click.option(
+    "--waypoint-spacing",
+    type=float,
+    default=3.0,
+    show_default=True,
+    help="Metres between waypoints along the planner path or the recorded trajectory.",
+)
+@click.option(
+    "--waypoints",
+    "waypoint_file",
+    type=click.Path(dir_okay=False, path_type=Path),
+    default=None,
+    help="Waypoint file: one `x y z` a line, in the frame of the first sensor pose.",
+)
+@click.option(
+    "--sync",
+    type=click.Choice(["nearest-pose", "time"]),
+    default="nearest-pose",
+    show_default=True,
+    help="Which scan the RMF sees: the one recorded nearest to it, or at the same time.",
+)
+@click.option("--sectors", type=int, default=None, help="s_pc sectors N (default: the policy's).")
+@click.option("--stacks", type=int, default=None, help="s_pc stacks K (default: the policy's).")
+@click.option(
+    "--elevation",
+    type=(float, float),
+    default=None,
+    help="s_pc elevation band MIN MAX, degrees (default: the policy's).",
+)
+@click.option("--max-range", type=float, default=None, help="s_pc max range, m.")
+@click.option(
+    "--no-cache", is_flag=True, help="Recompute the SOR masks instead of reading the cache."
+)
+@RECORD
+@JSON_OUT
+@CLOUD_EVERY
+@user_errors
+def replay(
+    bag: Path | None,
+    policy_path: Path | None,
+    controller: str | None,
+    cloud_topic: str | None,
+    pose_topic: str | None,
+    path_topic: str | None,
+    sor_k: int,
+    sor_n: float,
+    sor_semantics: str,
+    no_filter: bool,
+    waypoint_spacing: float,
+    waypoint_file: Path | None,
+    sync: str,
+    sectors: int | None,
+    stacks: int | None,
+    elevation: tuple[float, float] | None,
+    max_range: float | None,
+    no_cache: bool,
+    record_path: Path | None,
+    json_path: Path | None,
+    cloud_every: int | None,
+) -> None:
+    """Fly the RMF's own dynamics against a recorded flight's LiDAR scans (SPEC §8).
+
+    Without BAG, the bundled (synthetic) mine flight; without --policy or --controller,
+    policies/oa.pt (the potential-field baseline while that file does not exist).
+    """
+    from dataclasses import replace
+
+    from rmfcli.errors import ConfigError
+
+    if policy_path is None and controller is None:
+        if DEFAULT_POLICY.is_file():
+            policy_path = DEFAULT_POLICY
+        else:
+            click.echo(
+                f"rmfcli: note: {DEFAULT_POLICY} does not exist yet; flying the potential-field "
+                "baseline",
+                err=True,
+            )
+            controller = "potential-field"
+    if record_path is not None and record_path.suffix != ".rrd":
+        raise ConfigError(f"--record {record_path}: a rerun recording ends in .rrd")
+    sor = None
+    if not no_filter:
+        from rmfcli.filtering import SorParams
+
+        sor = SorParams(k=sor_k, std_ratio=sor_n, semantics=sor_semantics)
+    from rmfcli.evaluate import controller_spec
+
+    spec = controller_spec(policy_path, controller == "potential-field")
+    overrides: dict[str, Any] = {}
+    if sectors is not None:
+        overrides["sectors"] = sectors
+    if stacks is not None:
+        overrides["stacks"] = stacks
+    if elevation is not None:
+        overrides["elevation_min_deg"], overrides["elevation_max_deg"] = elevation
+    if max_range is not None:
+        overrides["max_range_m"] = max_range
+    features = replace(spec.features, **overrides)
+    controller_obj = spec.make()
+    if hasattr(controller_obj, "check_compatible"):
+        controller_obj.check_compatible("oa", features, source="this replay")
+    elif overrides:
+        from rmfcli.controllers import PotentialFieldController
+
+        controller_obj = PotentialFieldController(features)
+    result = replay_to_outputs(
+        bag,
+        controller_obj,
+        spec.name,
+        features=features,
+        decision_hz=spec.decision_hz,
+        sor=sor,
+        sync=sync,
+        waypoint_spacing=waypoint_spacing,
+        waypoint_file=waypoint_file,
+        topics=(cloud_topic, pose_topic, path_topic),
+        record_path=record_path,
+        json_path=json_path,
+        cloud_every=cloud_every,
+        use_cache=not no_cache,
+    )
+    _print_replay(result)
+    if record_path is not None:
+        click.echo(f"wrote {record_path} — open it with: rerun {record_path}")
+    if json_path is not None:
+        click.echo(f"wrote {json_path}")
+
+
+def replay_to_outputs(
+    bag: Path | None,
+    controller: Any,
+    controller_name: str,
+    *,
+    features: Any,
+    decision_hz: int = 10,
+    sor: Any = None,
+    sync: str = "nearest-pose",
+    waypoint_spacing: float = 3.0,
+    waypoint_file: Path | None = None,
+    topics: tuple[str | None, str | None, str | None] = (None, None, None),
+    record_path: Path | None = None,
+    json_path: Path | None = None,
+    cloud_every: int | None = None,
+    use_cache: bool = True,
+) -> dict[str, Any]:
+    """Load, replay, write the recording and the JSON: shared by ``replay`` and ``demo``."""
+    from rmfcli.replay import (
+        ReplaySettings,
+        SorMasks,
+        load_recording,
+        run_replay,
+        sor_cache_file,
+    )
+    from rmfcli.viz.rerun_log import make_recorder
+
+    settings = ReplaySettings(
+        sor=sor,
+        sync=sync,
+        waypoint_spacing_m=waypoint_spacing,
+        features=features,
+        decision_hz=decision_hz,
+    )
+    if bag is None:
+        from rmfcli.dataset import bundled_bag
+
+        bag = bundled_bag(progress=lambda msg: click.echo(msg, err=True))
+    recording = load_recording(
+        bag, cloud_topic=topics[0], pose_topic=topics[1], path_topic=topics[2]
+    )
+    for warning in recording.warnings:
+        click.echo(f"rmfcli: warning: {warning}", err=True)
+    masks = SorMasks(recording, sor, sor_cache_file(recording, sor) if use_cache else None)
+    kwargs: dict[str, Any] = {"cloud_every": cloud_every} if cloud_every else {}
+    recorder = make_recorder(record_path, application="rmfcli-replay", features=features, **kwargs)
+    ok = False
+    try:
+        result = run_replay(
+            recording,
+            controller,
+            settings,
+            waypoint_file=waypoint_file,
+            recorder=recorder,
+            masks=masks,
+            controller_name=controller_name,
+        )
+        ok = True
+    finally:
+        recorder.close(ok=ok)
+    masks.save()
+    _write_json(json_path, result)
+    return result
+
+
+def _print_replay(r: dict[str, Any]) -> None:
+    from rich.console import Console
+    from rich.table import Table
+
+    con = Console()
+    if r.get("note") and str(r["note"]).upper().startswith("SYNTHETIC"):
+        con.print("[bold yellow]SYNTHETIC DATA[/]: the bundled mine flight is simulated")
+    table = Table(
+        title=f"replay of {r['source']} — {r['controller']} ({r['reference']}, sync {r['sync']})",
+        title_justify="left",
+        show_header=False,
+    )
+    table.add_column("what")
+    table.add_column("value", justify="right")
+    outcome = "reached the goal" if r["success"] else "did not reach the goal"
+    table.add_row(
+        "waypoints reached", f"{r['waypoints_reached']}/{r['waypoints_total']} ({outcome})"
+    )
+    table.add_row("time", f"{r['time_s']:.1f} s (recording {r['recorded_s']:.1f} s)")
+    table.add_row("path length", f"{r['path_length_m']:.1f} m")
+    table.add_row(
+        "distance to the reference path",
+        f"mean {_fmt(r['mean_path_deviation'])} m, max {_fmt(r['max_path_deviation'])} m",
+    )
+    table.add_row("smallest distance to a recorded point", f"{_fmt(r['min_clearance'], '.3f')} m")
+    times = ", ".join(f"{t:.1f}" for t in r["collision_times_s"][:8])
+    more = " …" if len(r["collision_times_s"]) > 8 else ""
+    table.add_row(
+        f"would-be collisions (< {r['collision_radius_m']} m)",
+        f"{r['collisions']} steps" + (f" at {times}{more} s" if r["collisions"] else ""),
+    )
+    table.add_row("scans used / in the bag", f"{r['scans_used']}/{r['scans']}")
+    table.add_row(
+        "decision (features + controller)",
+        f"{r['decision_ms']:.3f} ms",
+    )
+    sor = f", SOR of {r['scans_filtered_now']} scans {r['sor_s']:.1f} s" if r["sor_s"] else ""
+    table.add_row(
+        "wall time", f"{r['wall_s']:.2f} s (×{_fmt(r['speed_x_real_time'], '.1f')} real time{sor})"
+    )
+    con.print(table)
+
+
+__all__ = ["evaluate", "parse_lidar_noise", "replay", "replay_to_outputs"]

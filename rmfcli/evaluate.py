@@ -1,0 +1,229 @@
+"""Evaluation through the worlds of thesis §7.2 (SPEC §7).
+
+Each world's waypoints are flown in order (δ_r = 0.45 m, the last also ‖v‖ < 0.3 m/s, as
+``RmfEnv`` implements for worlds), ``episodes`` times, the start jittered uniformly by
+``spawn_jitter_m`` per axis so that episodes differ. Episode i of a run with seed S uses seed
+S + i, so a run is reproducible.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from rmfcli.errors import ConfigError, PolicyError
+from rmfcli.features import FeatureParams
+from rmfcli.flight import Controller, FlightResult, fly_episode
+from rmfcli.sim.lidar import LidarNoise
+from rmfcli.sim.world import World
+
+DEFAULT_SPAWN_JITTER_M = 0.2
+
+
+@dataclass(frozen=True)
+class ControllerSpec:
+    """What flies: a loaded policy or the potential-field baseline, and the observation it
+    needs (a policy carries its own; the baseline takes the simulator's defaults)."""
+
+    name: str
+    make: Callable[[], Controller]
+    features: FeatureParams = field(default_factory=FeatureParams)
+    lidar_profile: str = "os1-64"
+    decision_hz: int = 10
+
+
+def controller_spec(policy_path: Path | None, potential_field: bool) -> ControllerSpec:
+    """The controller of ``--policy FILE`` or ``--controller potential-field``.
+
+    Raises:
+        PolicyError: a missing or foreign policy file, a policy of another task.
+        ConfigError: both or neither given.
+    """
+    if (policy_path is None) == (not potential_field):
+        raise ConfigError("give exactly one of --policy FILE or --controller potential-field")
+    if policy_path is None:
+        from rmfcli.controllers import PotentialFieldController
+
+        return ControllerSpec("potential-field", PotentialFieldController)
+    from rmfcli.rl.policy_file import load_policy
+
+    policy = load_policy(policy_path)
+    policy.check_compatible("oa", None, source="obstacle-avoidance flight")
+    meta = policy.metadata
+    if float(meta.get("action_scale_mps2", 1.0)) != 1.0:
+        raise PolicyError(
+            f"{policy_path}: actions scaled by {meta['action_scale_mps2']} m/s², but the "
+            "simulator's a_max is 1 m/s²"
+        )
+    return ControllerSpec(
+        name=str(policy_path),
+        make=lambda: policy,
+        features=policy.features,
+        lidar_profile=str(meta.get("lidar_profile", "os1-64")),
+        decision_hz=int(meta.get("decision_hz", 10)),
+    )
+
+
+def world_summary(runs: Sequence[FlightResult]) -> dict[str, Any]:
+    """Per-world (or overall) figures over episodes; distances in metres, times in seconds."""
+
+    def mean(values: Sequence[float]) -> float | None:
+        finite = [v for v in values if math.isfinite(v)]
+        return round(float(np.mean(finite)), 4) if finite else None
+
+    n = len(runs)
+    clear = [r.min_clearance_m for r in runs if math.isfinite(r.min_clearance_m)]
+    return {
+        "episodes": n,
+        "success_rate": round(sum(r.success for r in runs) / n, 4) if n else 0.0,
+        "successes": sum(r.success for r in runs),
+        "collisions": sum(r.collision for r in runs),
+        "timeouts": sum(not r.success and not r.collision for r in runs),
+        "waypoints_reached": mean([r.waypoints_reached for r in runs]),
+        "waypoints_total": runs[0].waypoints_total if runs else 0,
+        "time_s": mean([r.time_s for r in runs]),
+        "path_length_m": mean([r.path_length_m for r in runs]),
+        "mean_path_deviation": mean([r.mean_path_deviation_m for r in runs]),
+        "max_path_deviation": (
+            round(max(r.max_path_deviation_m for r in runs), 4) if runs else None
+        ),
+        "min_clearance": round(min(clear), 4) if clear else None,
+        "decision_ms": mean([r.decision_ms for r in runs]),
+    }
+
+
+def _run_dict(r: FlightResult, seed: int) -> dict[str, Any]:
+    outcome = "success" if r.success else ("collision" if r.collision else "timeout")
+    return {
+        "seed": seed,
+        "outcome": outcome,
+        "waypoints_reached": r.waypoints_reached,
+        "time_s": round(r.time_s, 3),
+        "path_length_m": round(r.path_length_m, 3),
+        "mean_path_deviation": round(r.mean_path_deviation_m, 4),
+        "max_path_deviation": round(r.max_path_deviation_m, 4),
+        "min_clearance": round(r.min_clearance_m, 4) if math.isfinite(r.min_clearance_m) else None,
+        "decision_ms": round(r.decision_ms, 4),
+    }
+
+
+def record_path_for(record: Path, world: str, several: bool) -> Path:
+    """The ``.rrd`` of one world: ``record`` itself for a single world, else ``STEM-WORLD.rrd``
+    beside it (a recording holds one scene: one world's meshes and one flight)."""
+    return record.with_name(f"{record.stem}-{world}{record.suffix}") if several else record
+
+
+def evaluate(
+    worlds: Sequence[World],
+    spec: ControllerSpec,
+    *,
+    episodes: int = 10,
+    seed: int = 0,
+    lidar_noise: LidarNoise | None = None,
+    spawn_jitter_m: float = DEFAULT_SPAWN_JITTER_M,
+    record: Path | None = None,
+    plot_dir: Path | None = None,
+    cloud_every: int | None = None,
+    progress: Callable[[str, int, int], None] | None = None,
+) -> dict[str, Any]:
+    """Fly ``episodes`` episodes through each world; the report (the ``--json`` content).
+
+    With ``record``, the first episode of each world is recorded (see ``record_path_for``).
+    With ``plot_dir``, a top view per world with every episode's trajectory is written there.
+    ``cloud_every`` sets the recording's LiDAR rate (``rerun_log.DEFAULT_CLOUD_EVERY``).
+
+    Returns:
+        ``{"controller", "episodes", "seed", "spawn_jitter_m", "lidar_noise", "worlds":
+        {NAME: {summary..., "runs": [...]}}, "overall": {...}, "recordings", "plots"}``.
+    """
+    from rmfcli.sim.env import RmfEnv
+    from rmfcli.sim.mesh import world_mesh
+    from rmfcli.sim.world_plot import plot_world
+    from rmfcli.viz.rerun_log import make_recorder
+
+    if episodes < 1:
+        raise ConfigError(f"--episodes must be ≥ 1, got {episodes}")
+    noise = lidar_noise or LidarNoise()
+    if plot_dir is not None:
+        plot_dir.mkdir(parents=True, exist_ok=True)
+    report: dict[str, Any] = {
+        "controller": spec.name,
+        "episodes": episodes,
+        "seed": seed,
+        "spawn_jitter_m": spawn_jitter_m,
+        "lidar_noise": noise.to_dict(),
+        "features": spec.features.to_dict(),
+        "lidar_profile": spec.lidar_profile,
+        "worlds": {},
+        "recordings": [],
+        "plots": [],
+    }
+    everything: list[FlightResult] = []
+    for world in worlds:
+        env = RmfEnv(
+            task="oa",
+            world=world,
+            spawn_jitter_m=spawn_jitter_m,
+            lidar_noise=noise,
+            features=spec.features,
+            lidar_profile=spec.lidar_profile,
+            decision_hz=spec.decision_hz,
+        )
+        controller = spec.make()
+        reference = np.vstack([np.asarray(world.spawn)[None], world.waypoint_array()])
+        runs: list[FlightResult] = []
+        rows: list[dict[str, Any]] = []
+        try:
+            for i in range(episodes):
+                if progress is not None:
+                    progress(world.name, i, episodes)
+                recorder = None
+                if record is not None and i == 0:
+                    path = record_path_for(record, world.name, len(worlds) > 1)
+                    recorder = make_recorder(
+                        path,
+                        application=f"rmfcli-evaluate-{world.name}",
+                        features=spec.features,
+                        **({"cloud_every": cloud_every} if cloud_every else {}),
+                    )
+                ok = False
+                try:
+                    if recorder is not None:
+                        recorder.log_world_mesh(*world_mesh(world))
+                        recorder.log_waypoints(world.waypoint_array())
+                        recorder.log_reference_path(reference)
+                    result = fly_episode(
+                        env, controller, seed=seed + i, recorder=recorder, reference_path=reference
+                    )
+                    ok = True
+                finally:
+                    if recorder is not None:
+                        written = recorder.close(ok=ok)
+                        if written is not None:
+                            report["recordings"].append(str(written))
+                runs.append(result)
+                rows.append(_run_dict(result, seed + i))
+        finally:
+            env.close()
+        everything += runs
+        report["worlds"][world.name] = {**world_summary(runs), "runs": rows}
+        if plot_dir is not None:
+            labels = [f"{r['seed']}: {r['outcome']}" for r in rows]
+            png = plot_world(
+                world,
+                plot_dir / f"{world.name}.png",
+                [r.trajectory for r in runs],
+                labels,
+                title=f"{world.name} — {spec.name}, "
+                f"{sum(r.success for r in runs)}/{len(runs)} reached",
+            )
+            report["plots"].append(str(png))
+    overall = world_summary(everything)
+    overall.pop("waypoints_total")
+    report["overall"] = overall
+    return report
