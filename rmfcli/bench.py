@@ -129,6 +129,37 @@ def bench_env(steps: int = 600) -> dict[str, Any]:
     return out
 
 
+def bench_training(steps: int = 2000, num_envs: int = 2) -> dict[str, Any]:
+    """Training steps/s (environments plus learner) of both presets, stage 1, on both cores:
+    ``num_envs`` environment subprocesses and the learner in this process."""
+    from dataclasses import replace
+
+    import torch
+
+    from rmfcli.rl.config import preset_config
+    from rmfcli.rl.factory import env_config, make_expert, make_model, make_vec_env
+
+    torch.set_num_threads(1)
+    out: dict[str, Any] = {"num_envs": num_envs, "steps": steps}
+    for preset in ("thesis", "default"):
+        cfg = preset_config(preset, "oa", (1,), num_envs=num_envs)
+        cfg = replace(cfg, algo=replace(cfg.algo, learning_starts=100))
+        env_cfg = env_config(cfg, 1)
+        venv = make_vec_env(env_cfg, num_envs, seed=0)
+        model = make_model(cfg, env_cfg, venv, make_expert(cfg, env_cfg))
+        model.learn(200)  # start-up and the first updates are not what is measured
+        t0 = time.perf_counter()
+        model.learn(steps, reset_num_timesteps=False)
+        wall = time.perf_counter() - t0
+        venv.close()
+        out[preset] = {
+            "steps_per_s": steps / wall,
+            "algo": cfg.algo.name,
+            "batch_size": cfg.algo.batch_size,
+        }
+    return out
+
+
 def run_all(quick: bool = False) -> dict[str, Any]:
     scale = 0.25 if quick else 1.0
     result: dict[str, Any] = {
@@ -141,6 +172,7 @@ def run_all(quick: bool = False) -> dict[str, Any]:
         "raycasting": bench_raycasting(repeats=max(4, int(20 * scale))),
         "features": bench_features(repeats=max(20, int(200 * scale))),
         "env": bench_env(steps=max(120, int(600 * scale))),
+        "training": bench_training(steps=max(400, int(3000 * scale))),
     }
     try:
         from rmfcli.bench_data import run_data_benchmarks
@@ -190,6 +222,21 @@ def markdown(result: dict[str, Any]) -> str:
         f"- the rest (observation, reward, info, resets and new spawns): {100 * share['rest']:.0f} %",
         "",
     ]
+    tr = result.get("training")
+    if tr:
+        lines += [
+            "## Training",
+            "",
+            f"Stage 1, {tr['num_envs']} environment subprocesses plus the learner (both cores), "
+            f"{tr['steps']} steps after a 200-step start, one gradient update per environment step.",
+            "",
+            "| preset | learner | batch | training steps/s |",
+            "|---|---|---|---|",
+            f"| thesis | {tr['thesis']['algo']} | {tr['thesis']['batch_size']} | {tr['thesis']['steps_per_s']:.0f} |",
+            f"| default | {tr['default']['algo']} + expert term | {tr['default']['batch_size']} | "
+            f"{tr['default']['steps_per_s']:.0f} |",
+            "",
+        ]
     data = result.get("data")
     if data:
         lines += ["## Recorded data", ""]
