@@ -122,8 +122,8 @@ def waypoints_along(polyline: npt.ArrayLike, spacing_m: float) -> FloatArray:
     s = np.concatenate([[0.0], np.cumsum(seg)])
     total = float(s[-1])
     # A last interval shorter than half the spacing is merged into the one before it.
-    q = np.arange(spacing_m, total - 0.5 * spacing_m, spacing_m)
-    q = np.append(q, total)
+    count = max(0, math.floor((total - 0.5 * spacing_m) / spacing_m + 1e-9))
+    q = np.append(spacing_m * np.arange(1, count + 1), total)
     return np.stack([np.interp(q, s, line[:, k]) for k in range(3)], axis=1)
 
 

@@ -1,4 +1,4 @@
-"""Commands of the simulator: ``demo`` and ``bench``."""
+"""``demo`` (a replay of the bundled flight, written to rerun) and ``bench``."""
 
 from __future__ import annotations
 
@@ -11,7 +11,11 @@ from rmfcli.cli import cli, user_errors
 
 @cli.command()
 @click.option(
-    "--world", default="straight", show_default=True, help="Bundled world name or YAML file."
+    "--policy",
+    "policy_path",
+    type=click.Path(dir_okay=False, path_type=Path),
+    default=None,
+    help="Policy to fly (default policies/oa.pt; the potential-field baseline without it).",
 )
 @click.option(
     "--record",
@@ -21,42 +25,41 @@ from rmfcli.cli import cli, user_errors
     show_default=True,
     help="The rerun recording to write.",
 )
-@click.option("--seed", type=int, default=0, show_default=True)
 @user_errors
-def demo(world: str, record_path: Path, seed: int) -> None:
-    """Fly the potential-field baseline through a world and write a rerun recording."""
-    import numpy as np
+def demo(policy_path: Path | None, record_path: Path) -> None:
+    """Replay the bundled (synthetic) mine flight with a policy and write a rerun recording.
 
-    from rmfcli.controllers import PotentialFieldController
-    from rmfcli.flight import fly_episode
-    from rmfcli.sim.env import RmfEnv
-    from rmfcli.sim.mesh import world_mesh
-    from rmfcli.sim.world_file import load_world
-    from rmfcli.viz.rerun_log import RerunRecorder
+    The same as `rmfcli replay --record demo.rrd`: the RMF flies its own dynamics against the
+    recorded LiDAR scans, SOR-filtered (k 40, n 0.01), along the recorded planner path.
+    """
+    from rmfcli.commands.fly_commands import DEFAULT_POLICY, _print_replay, replay_to_outputs
+    from rmfcli.evaluate import controller_spec
+    from rmfcli.filtering import SorParams
 
-    world_obj = load_world(world)
-    env = RmfEnv(task="oa", world=world_obj)
-    recorder = RerunRecorder(record_path, application="rmfcli-demo", features=env.config.features)
-    ok = False
-    try:
-        recorder.log_world_mesh(*world_mesh(world_obj))
-        recorder.log_waypoints(world_obj.waypoint_array())
-        recorder.log_reference_path(np.vstack([world_obj.spawn, world_obj.waypoint_array()]))
-        result = fly_episode(
-            env, PotentialFieldController(env.config.features), seed=seed, recorder=recorder
+    if policy_path is None and not DEFAULT_POLICY.is_file():
+        click.echo(
+            f"rmfcli: note: {DEFAULT_POLICY} does not exist yet; flying the potential-field "
+            "baseline",
+            err=True,
         )
-        ok = True
-    finally:
-        recorder.close(ok=ok)
-        env.close()
-    outcome = (
-        "reached the goal" if result.success else ("collided" if result.collision else "timed out")
+    spec = controller_spec(
+        policy_path or (DEFAULT_POLICY if DEFAULT_POLICY.is_file() else None),
+        policy_path is None and not DEFAULT_POLICY.is_file(),
     )
     click.echo(
-        f"potential field in {world}: {outcome}; waypoints {result.waypoints_reached}/"
-        f"{result.waypoints_total}, {result.time_s:.1f} s, path {result.path_length_m:.1f} m, "
-        f"min clearance {result.min_clearance_m:.2f} m"
+        "replaying the bundled mine flight (the first run filters every scan: about a minute)",
+        err=True,
     )
+    result = replay_to_outputs(
+        None,
+        spec.make(),
+        spec.name,
+        features=spec.features,
+        decision_hz=spec.decision_hz,
+        sor=SorParams(),
+        record_path=record_path,
+    )
+    _print_replay(result)
     click.echo(f"wrote {record_path} — open it with: rerun {record_path}")
 
 

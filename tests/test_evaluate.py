@@ -1,0 +1,133 @@
+"""``rmfcli evaluate``: the potential-field baseline through a bundled world, the report, the
+recording read back with rerun's own reader, and bad input."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+from rmfcli.cli import cli
+from rmfcli.commands.fly_commands import parse_lidar_noise
+from rmfcli.errors import ConfigError
+from rmfcli.flight import polyline_distance
+from rmfcli.viz.rerun_log import recorded_entity_paths
+
+SCENE_PATHS = {
+    "/world",
+    "/world/obstacles",
+    "/world/waypoints",
+    "/world/reference_path",
+    "/world/rmf",
+    "/world/rmf/lidar",
+    "/world/rmf/features",
+    "/world/trajectory",
+    "/plots/action/x",
+    "/plots/reward",
+    "/plots/min_distance",
+}
+
+
+def test_polyline_distance_hand_computed() -> None:
+    line = np.array([[0.0, 0.0, 0.0], [2.0, 0.0, 0.0], [2.0, 2.0, 0.0]])
+    pts = np.array(
+        [
+            [1.0, 1.0, 0.0],  # 1 from the first leg, 1 from the second
+            [1.0, -0.5, 0.0],  # below the first leg
+            [-3.0, 0.0, 4.0],  # beyond the start: 5 to the end point
+            [3.0, 1.0, 0.0],  # right of the second leg
+        ]
+    )
+    np.testing.assert_allclose(polyline_distance(pts, line), [1.0, 0.5, 5.0, 1.0])
+    np.testing.assert_allclose(polyline_distance(pts[:1], line[:1]), [np.sqrt(2.0)])
+
+
+def test_lidar_noise_option() -> None:
+    noise = parse_lidar_noise("range=0.02,dropout=0.1,mist-range=3")
+    assert (noise.range_std_m, noise.dropout_prob, noise.spurious_max_range_m) == (0.02, 0.1, 3.0)
+    assert parse_lidar_noise(None).enabled is False
+    with pytest.raises(ConfigError, match="keys range, dropout"):
+        parse_lidar_noise("loud=1")
+    with pytest.raises(ConfigError, match="not a number"):
+        parse_lidar_noise("range=abc")
+
+
+def test_potential_field_on_straight(tmp_path: Path) -> None:
+    out, rrd, plots = tmp_path / "ev.json", tmp_path / "ev.rrd", tmp_path / "plots"
+    res = CliRunner().invoke(
+        cli,
+        [
+            "evaluate",
+            "--controller",
+            "potential-field",
+            "--world",
+            "straight",
+            "--episodes",
+            "1",
+            "--json",
+            str(out),
+            "--record",
+            str(rrd),
+            "--plot",
+            str(plots),
+            "--cloud-every",
+            "20",
+        ],
+    )
+    assert res.exit_code == 0, res.output
+    report = json.loads(out.read_text())
+    w = report["worlds"]["straight"]
+    for key in ("episodes", "success_rate", "collisions", "min_clearance", "decision_ms"):
+        assert key in w
+    assert w["episodes"] == 1 and len(w["runs"]) == 1
+    # The tuned baseline flies the straight corridor (docs/worlds.md); its clearance is the
+    # corridor's half width give or take, and the path hugs the waypoint polyline.
+    assert w["success_rate"] == 1.0 and w["collisions"] == 0
+    assert w["waypoints_reached"] == w["waypoints_total"] == 25
+    assert 0.5 < w["min_clearance"] < 1.5
+    assert 0.0 < w["mean_path_deviation"] <= w["max_path_deviation"] < 1.0
+    assert 0.0 < w["decision_ms"] < 50.0
+    assert report["overall"]["episodes"] == 1
+    assert (plots / "straight.png").stat().st_size > 10_000
+    assert recorded_entity_paths(rrd) >= SCENE_PATHS
+    assert not list(tmp_path.glob("*.part"))
+
+
+def test_episodes_differ_by_jitter(tmp_path: Path) -> None:
+    from rmfcli.evaluate import controller_spec, evaluate
+    from rmfcli.sim.world import World
+
+    # A short open hop: two episodes, each with its own jittered start.
+    world = World(name="hop", spawn=(0.0, 0.0, 1.5), waypoints=((1.5, 0.0, 1.5),))
+    report = evaluate([world], controller_spec(None, True), episodes=2, seed=3, spawn_jitter_m=0.2)
+    runs = report["worlds"]["hop"]["runs"]
+    assert [r["seed"] for r in runs] == [3, 4]
+    assert runs[0]["path_length_m"] != runs[1]["path_length_m"]
+    assert report["worlds"]["hop"]["success_rate"] == 1.0
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["--world", "no-such-world"], "no-such-world"),
+        (["--world", "straight", "--lidar-noise", "range=-1"], "noise"),
+        (["--world", "straight", "--policy", "missing.pt"], "missing.pt"),
+    ],
+)
+def test_bad_input_is_one_line(tmp_path: Path, args: list[str], message: str) -> None:
+    rrd = tmp_path / "x.rrd"
+    controller = [] if "--policy" in args else ["--controller", "potential-field"]
+    res = CliRunner().invoke(cli, ["evaluate", *controller, *args, "--record", str(rrd)])
+    assert res.exit_code == 2, res.output
+    assert "Traceback" not in res.output
+    lines = res.output.strip().splitlines()
+    assert len(lines) == 1 and message in lines[0]
+    assert not rrd.exists() and not list(tmp_path.iterdir())
+
+
+def test_neither_or_both_controllers_refused() -> None:
+    res = CliRunner().invoke(cli, ["evaluate", "--world", "straight"])
+    assert res.exit_code == 2 and "exactly one of --policy" in res.output
