@@ -141,11 +141,12 @@ def pointcloud_features(points_body: FloatArray, params: FeatureParams) -> npt.N
     out = np.full(params.size + 1, max_r2, dtype=np.float32)
     if len(x):
         r2 = x * x + y * y + z * z
-        bins = _bins(x, y, z, params, invalid=params.size)
         bad = ~np.isfinite(r2)
         if bad.any():
-            bins[bad] = params.size
+            # Non-finite points become the origin, which no bin holds.
+            x, y, z = (np.where(bad, np.float32(0), c) for c in (x, y, z))
             r2[bad] = 0.0
+        bins = _bins(x, y, z, params, invalid=params.size)
         np.minimum.at(out, bins, r2)
     return np.sqrt(np.minimum(out[: params.size], max_r2))
 
