@@ -269,3 +269,103 @@ def write(result: dict[str, Any], json_path: Path, markdown_path: Path | None) -
         tmp = path.with_name(path.name + ".part")
         tmp.write_text(text)
         os.replace(tmp, path)
+
+
+THESIS_ONBOARD_DECISION_MS = 150.0
+
+
+def bench_replay(repeats: int = 200) -> dict[str, Any]:
+    """Replay of the bundled mine flight (× real time, SOR masks cached and cold), and one
+    decision — features + actor — on a 28,800-point scan, in the same run."""
+    from rmfcli.controllers import PotentialFieldController
+    from rmfcli.dataset import bundled_bag
+    from rmfcli.features import FeatureParams, pointcloud_features
+    from rmfcli.filtering import SorParams, statistical_outlier_removal
+    from rmfcli.replay import ReplaySettings, SorMasks, load_recording, run_replay, sor_cache_file
+
+    out: dict[str, Any] = {}
+    rec = load_recording(bundled_bag())
+    sor = SorParams()
+    masks = SorMasks(rec, sor, sor_cache_file(rec, sor))
+    for i in range(len(rec.clouds)):
+        masks(i)  # fill (or read) the cache: the replay below is the warm case
+    masks.save()
+    settings = ReplaySettings(sor=sor)
+    r = run_replay(rec, PotentialFieldController(), settings, masks=masks)
+    out["replay"] = {
+        k: r[k]
+        for k in (
+            "waypoints_reached",
+            "waypoints_total",
+            "time_s",
+            "wall_s",
+            "speed_x_real_time",
+            "min_clearance",
+            "collisions",
+            "mean_path_deviation",
+            "decision_ms",
+            "scans_used",
+        )
+    }
+    # SOR is the cold replay's cost: per scan, from a few scans (the full replay would repeat
+    # the same figure 300 times).
+    pts = rec.clouds[len(rec.clouds) // 2]
+    sor_s = _median_time_s(lambda: statistical_outlier_removal(pts, sor), 5, warmup=1)
+    out["sor_ms_per_scan"] = 1e3 * sor_s
+    scans_per_s = len(rec.clouds) / max(rec.duration_s, 1e-9)
+    out["cold_speed_x_real_time"] = r["time_s"] / (r["wall_s"] + r["scans_used"] * sor_s)
+    out["scan_rate_hz"] = scans_per_s
+
+    # One decision on a full 28,800-point scan in the RMF body frame: features + actor.
+    params = FeatureParams()
+    full = rec.clouds[0]
+    R = np.eye(3, dtype=np.float32)
+    body = full @ R.T
+    obs = np.zeros(6 + params.size, dtype=np.float32)
+    actor, actor_name = _bench_actor(params)
+    out["points"] = len(full)
+    out["actor"] = actor_name
+    out["transform_ms"] = 1e3 * _median_time_s(lambda: full @ R.T, repeats)
+    out["features_ms"] = 1e3 * _median_time_s(lambda: pointcloud_features(body, params), repeats)
+    out["actor_ms"] = 1e3 * _median_time_s(lambda: actor(obs), repeats)
+    out["decision_ms"] = out["features_ms"] + out["actor_ms"]
+    out["thesis_onboard_decision_ms"] = THESIS_ONBOARD_DECISION_MS
+    return out
+
+
+def _bench_actor(params: Any) -> tuple[Any, str]:
+    """``policies/oa.pt`` where it exists, else an untrained actor of the same shape (2 × 64,
+    TorchScript): the time of a forward pass does not depend on the weights."""
+    import torch
+    from torch import nn
+
+    from rmfcli.rl.networks import ExportedActor
+    from rmfcli.rl.policy_file import Policy, load_policy
+
+    torch.set_num_threads(1)
+    trained = Path("policies/oa.pt")
+    if trained.is_file():
+        return load_policy(trained), str(trained)
+    n = 6 + params.size
+    mu = nn.Sequential(
+        nn.Linear(n, 64), nn.ReLU(), nn.Linear(64, 64), nn.ReLU(), nn.Linear(64, 3), nn.Tanh()
+    )
+    module = torch.jit.script(ExportedActor(nn.Identity(), mu).eval())
+    return Policy(module=module, metadata={}, path=Path("untrained")), "untrained 2 × 64 actor"
+
+
+def replay_markdown_rows(rp: dict[str, Any]) -> list[str]:
+    r = rp["replay"]
+    return [
+        f"| replay of the bundled mine flight, potential field, SOR masks cached | "
+        f"×{r['speed_x_real_time']:.0f} real time ({r['time_s']:.1f} s flown in "
+        f"{r['wall_s']:.2f} s); waypoints {r['waypoints_reached']}/{r['waypoints_total']}, "
+        f"min clearance {r['min_clearance']:.2f} m, {r['collisions']} would-be collisions | ≥ ×20 |",
+        f"| the same replay cold (SOR k 40, n 0.01 of every scan, "
+        f"{rp['sor_ms_per_scan']:.0f} ms a scan) | ×{rp['cold_speed_x_real_time']:.1f} real time | |",
+        f"| decision: features of {rp['points']:,} points + actor ({rp['actor']}) | "
+        f"{rp['decision_ms']:.3f} ms ({rp['features_ms']:.3f} + {rp['actor_ms']:.3f}); "
+        f"thesis on board ≈ {rp['thesis_onboard_decision_ms']:.0f} ms | ≤ 1 ms |",
+        f"| sensor → RMF body transform of the same scan (not in the decision) | "
+        f"{rp['transform_ms']:.3f} ms | |",
+    ]
