@@ -101,6 +101,15 @@ def _finite(data: Any) -> Any:
     return data
 
 
+def _console() -> Any:
+    """A rich console; 110 columns when the output is a file or a pipe (rich's default of 80
+    would cut the tables' figures short), the terminal's width otherwise."""
+    from rich.console import Console
+
+    con = Console()
+    return con if con.is_terminal else Console(width=110)
+
+
 def _fmt(value: Any, spec: str = ".2f") -> str:
     return "—" if value is None else format(value, spec)
 
@@ -199,34 +208,30 @@ def evaluate(
 
 
 def _print_evaluation(report: dict[str, Any]) -> None:
-    from rich.console import Console
+    from rich import box
     from rich.table import Table
 
     table = Table(
         title=f"{report['controller']}: {report['episodes']} episodes per world, seed "
         f"{report['seed']}",
         title_justify="left",
+        box=box.SIMPLE_HEAD,
+        pad_edge=False,
     )
-    for col in (
-        "world",
-        "success",
-        "collisions",
-        "waypoints",
-        "time [s]",
-        "path [m]",
-        "dev. mean/max [m]",
-        "min clear. [m]",
-        "decision [ms]",
-    ):
+    for col in ("world", "success", "coll.", "wp", "time s", "path m", "dev. m", "clear. m", "ms"):
         table.add_column(col, justify="left" if col == "world" else "right")
+    table.caption = (
+        "success: episodes that reached the goal; wp: waypoints reached (mean); dev.: mean/max distance to the reference polyline; "
+        "clear.: smallest LiDAR range; ms: one decision"
+    )
     rows = [*report["worlds"].items(), ("overall", report["overall"])]
     for name, w in rows:
-        wp = _fmt(w["waypoints_reached"], ".1f")
+        wp = _fmt(w["waypoints_reached"], ".3g")
         if "waypoints_total" in w:
             wp += f"/{w['waypoints_total']}"
         table.add_row(
             f"[bold]{name}[/]" if name == "overall" else name,
-            f"{100 * w['success_rate']:.0f} % ({w['successes']}/{w['episodes']})",
+            f"{w['successes']}/{w['episodes']}",
             str(w["collisions"]),
             wp,
             _fmt(w["time_s"], ".1f"),
@@ -235,7 +240,7 @@ def _print_evaluation(report: dict[str, Any]) -> None:
             _fmt(w["min_clearance"]),
             _fmt(w["decision_ms"], ".3f"),
         )
-    Console().print(table)
+    _console().print(table)
 
 
 # -- replay -----------------------------------------------------------------------------------
@@ -452,10 +457,9 @@ def replay_to_outputs(
 
 
 def _print_replay(r: dict[str, Any]) -> None:
-    from rich.console import Console
     from rich.table import Table
 
-    con = Console()
+    con = _console()
     if r.get("note") and str(r["note"]).upper().startswith("SYNTHETIC"):
         con.print("[bold yellow]SYNTHETIC DATA[/]: the bundled mine flight is simulated")
     table = Table(
