@@ -173,6 +173,7 @@ def run_all(quick: bool = False) -> dict[str, Any]:
         "features": bench_features(repeats=max(20, int(200 * scale))),
         "env": bench_env(steps=max(120, int(600 * scale))),
         "training": bench_training(steps=max(400, int(3000 * scale))),
+        "replay": bench_replay(repeats=max(20, int(200 * scale))),
     }
     try:
         from rmfcli.bench_data import run_data_benchmarks
@@ -235,6 +236,15 @@ def markdown(result: dict[str, Any]) -> str:
             f"| thesis | {tr['thesis']['algo']} | {tr['thesis']['batch_size']} | {tr['thesis']['steps_per_s']:.0f} |",
             f"| default | {tr['default']['algo']} + expert term | {tr['default']['batch_size']} | "
             f"{tr['default']['steps_per_s']:.0f} |",
+            "",
+        ]
+    if "replay" in result:
+        lines += [
+            "## Flying against recorded LiDAR",
+            "",
+            "| what | value | goal |",
+            "|---|---|---|",
+            *replay_markdown_rows(result["replay"]),
             "",
         ]
     data = result.get("data")
