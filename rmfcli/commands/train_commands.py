@@ -171,9 +171,10 @@ def train(
 def _summary(results: list, out: Path) -> None:
     for r in results:
         ev = r.evaluation
+        word = "session" if r.controller == "tracking" else "stage"
         if "success_rate" in ev:
             click.echo(
-                f"stage {r.stage}: success {ev['success_rate']:.0%}, collisions {ev['collision_rate']:.0%} "
+                f"{word} {r.stage}: success {ev['success_rate']:.0%}, collisions {ev['collision_rate']:.0%} "
                 f"over {ev['episodes']} episodes → {r.policy_path}"
             )
     click.echo(f"policy: {out / 'policy.pt'}; learning curves: {out / 'curves.png'}")

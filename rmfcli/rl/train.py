@@ -34,6 +34,7 @@ Log = Callable[[str], None]
 
 @dataclass
 class StageResult:
+    controller: str
     stage: int
     steps: int
     wall_s: float
@@ -328,7 +329,9 @@ def train(
                 f"{evaluation['episodes']} episodes: success {evaluation['success_rate']:.0%}, "
                 f"collisions {evaluation['collision_rate']:.0%}"
             )
-        results.append(StageResult(stage, stage_steps, wall, evaluation, policy_path))
+        results.append(
+            StageResult(cfg.controller, stage, stage_steps, wall, evaluation, policy_path)
+        )
         shutil.copyfile(policy_path, out / "policy.part.pt")
         os.replace(out / "policy.part.pt", out / "policy.pt")
         plot_curves(
