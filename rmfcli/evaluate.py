@@ -4,6 +4,11 @@ Each world's waypoints are flown in order (δ_r = 0.45 m, the last also ‖v‖ 
 ``RmfEnv`` implements for worlds), ``episodes`` times, the start jittered uniformly by
 ``spawn_jitter_m`` per axis so that episodes differ. Episode i of a run with seed S uses seed
 S + i, so a run is reproducible.
+
+Two waypoint sets: the world's own, or its collision-free version
+(``sim.waypoints.collision_free_waypoints``: waypoints inserted until every leg keeps a
+clearance from all solids). A tracking policy sees no LiDAR and always flies the collision-free
+set, as in thesis §7.5; obstacle-avoidance policies and the baseline fly it on request.
 """
 
 from __future__ import annotations
@@ -12,7 +17,7 @@ import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any, cast
 
 import numpy as np
 
@@ -20,28 +25,42 @@ from rmfcli.errors import ConfigError, PolicyError
 from rmfcli.features import FeatureParams
 from rmfcli.flight import Controller, FlightResult, fly_episode
 from rmfcli.sim.lidar import LidarNoise
+from rmfcli.sim.waypoints import DEFAULT_CLEARANCE_M, collision_free_waypoints
 from rmfcli.sim.world import World
 
+if TYPE_CHECKING:
+    from rmfcli.sim.env import Task
+
 DEFAULT_SPAWN_JITTER_M = 0.2
+TASKS = ("oa", "tracking")
+WORLD_WAYPOINTS = "world"
+COLLISION_FREE_WAYPOINTS = "collision-free"
 
 
 @dataclass(frozen=True)
 class ControllerSpec:
     """What flies: a loaded policy or the potential-field baseline, and the observation it
-    needs (a policy carries its own; the baseline takes the simulator's defaults)."""
+    needs (a policy carries its own; the baseline takes the simulator's defaults). ``task``
+    picks the environment's observation: ``oa`` (30,) or ``tracking`` (7,)."""
 
     name: str
     make: Callable[[], Controller]
+    task: Task = "oa"
     features: FeatureParams = field(default_factory=FeatureParams)
     lidar_profile: str = "os1-64"
     decision_hz: int = 10
 
 
-def controller_spec(policy_path: Path | None, potential_field: bool) -> ControllerSpec:
+def controller_spec(
+    policy_path: Path | None, potential_field: bool, tasks: Sequence[str] = ("oa",)
+) -> ControllerSpec:
     """The controller of ``--policy FILE`` or ``--controller potential-field``.
 
+    A policy's task comes from its metadata and must be one of ``tasks``: ``evaluate`` flies
+    both (``TASKS``); replay and demo feed LiDAR features and take ``oa`` only.
+
     Raises:
-        PolicyError: a missing or foreign policy file, a policy of another task.
+        PolicyError: a missing or foreign policy file, a policy of a task not in ``tasks``.
         ConfigError: both or neither given.
     """
     if (policy_path is None) == (not potential_field):
@@ -53,7 +72,11 @@ def controller_spec(policy_path: Path | None, potential_field: bool) -> Controll
     from rmfcli.rl.policy_file import load_policy
 
     policy = load_policy(policy_path)
-    policy.check_compatible("oa", None, source="obstacle-avoidance flight")
+    if policy.task not in tasks:
+        raise PolicyError(
+            f"{policy_path}: a {policy.task} policy; this command flies "
+            f"{' and '.join(tasks)} policies"
+        )
     meta = policy.metadata
     if float(meta.get("action_scale_mps2", 1.0)) != 1.0:
         raise PolicyError(
@@ -63,10 +86,17 @@ def controller_spec(policy_path: Path | None, potential_field: bool) -> Controll
     return ControllerSpec(
         name=str(policy_path),
         make=lambda: policy,
+        task=cast("Task", policy.task),
         features=policy.features,
         lidar_profile=str(meta.get("lidar_profile", "os1-64")),
         decision_hz=int(meta.get("decision_hz", 10)),
     )
+
+
+def uses_collision_free_waypoints(spec: ControllerSpec, requested: bool) -> bool:
+    """Whether ``spec`` flies the collision-free waypoints: on request, and always for a
+    tracking policy — it has no LiDAR, so it would fly into whatever stands on a leg."""
+    return requested or spec.task == "tracking"
 
 
 def world_summary(runs: Sequence[FlightResult]) -> dict[str, Any]:
@@ -130,16 +160,25 @@ def evaluate(
     plot_dir: Path | None = None,
     cloud_every: int | None = None,
     progress: Callable[[str, int, int], None] | None = None,
+    collision_free: bool = False,
+    waypoint_clearance_m: float = DEFAULT_CLEARANCE_M,
 ) -> dict[str, Any]:
     """Fly ``episodes`` episodes through each world; the report (the ``--json`` content).
+
+    With ``collision_free`` (forced for a tracking policy, ``uses_collision_free_waypoints``)
+    each world flies its collision-free waypoints, every leg at least ``waypoint_clearance_m``
+    from any solid; all worlds are planned before the first flight, so a world without such a
+    route fails at once (``WorldError``). Path deviation is then measured to the flown route.
 
     With ``record``, the first episode of each world is recorded (see ``record_path_for``).
     With ``plot_dir``, a top view per world with every episode's trajectory is written there.
     ``cloud_every`` sets the recording's LiDAR rate (``rerun_log.DEFAULT_CLOUD_EVERY``).
 
     Returns:
-        ``{"controller", "episodes", "seed", "spawn_jitter_m", "lidar_noise", "worlds":
-        {NAME: {summary..., "runs": [...]}}, "overall": {...}, "recordings", "plots"}``.
+        ``{"controller", "task", "waypoint_set", "waypoint_clearance_m", "episodes", "seed",
+        "spawn_jitter_m", "lidar_noise", "worlds": {NAME: {summary..., "waypoint_set",
+        "waypoints_inserted", "runs": [...]}}, "overall": {...}, "recordings", "plots"}``;
+        ``waypoint_set`` is ``"world"`` or ``"collision-free"``.
     """
     from rmfcli.sim.env import RmfEnv
     from rmfcli.sim.mesh import world_mesh
@@ -149,10 +188,16 @@ def evaluate(
     if episodes < 1:
         raise ConfigError(f"--episodes must be ≥ 1, got {episodes}")
     noise = lidar_noise or LidarNoise()
+    cf = uses_collision_free_waypoints(spec, collision_free)
+    waypoint_set = COLLISION_FREE_WAYPOINTS if cf else WORLD_WAYPOINTS
+    flown_worlds = [collision_free_waypoints(w, waypoint_clearance_m) if cf else w for w in worlds]
     if plot_dir is not None:
         plot_dir.mkdir(parents=True, exist_ok=True)
     report: dict[str, Any] = {
         "controller": spec.name,
+        "task": spec.task,
+        "waypoint_set": waypoint_set,
+        "waypoint_clearance_m": waypoint_clearance_m if cf else None,
         "episodes": episodes,
         "seed": seed,
         "spawn_jitter_m": spawn_jitter_m,
@@ -164,9 +209,9 @@ def evaluate(
         "plots": [],
     }
     everything: list[FlightResult] = []
-    for world in worlds:
+    for original, world in zip(worlds, flown_worlds, strict=True):
         env = RmfEnv(
-            task="oa",
+            task=spec.task,
             world=world,
             spawn_jitter_m=spawn_jitter_m,
             lidar_noise=noise,
@@ -211,7 +256,12 @@ def evaluate(
         finally:
             env.close()
         everything += runs
-        report["worlds"][world.name] = {**world_summary(runs), "runs": rows}
+        report["worlds"][world.name] = {
+            **world_summary(runs),
+            "waypoint_set": waypoint_set,
+            "waypoints_inserted": len(world.waypoints) - len(original.waypoints),
+            "runs": rows,
+        }
         if plot_dir is not None:
             labels = [f"{r['seed']}: {r['outcome']}" for r in rows]
             png = plot_world(

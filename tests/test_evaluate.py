@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -91,9 +92,78 @@ def test_potential_field_on_straight(tmp_path: Path) -> None:
     assert 0.0 < w["mean_path_deviation"] <= w["max_path_deviation"] < 1.0
     assert 0.0 < w["decision_ms"] < 50.0
     assert report["overall"]["episodes"] == 1
+    assert report["waypoint_set"] == w["waypoint_set"] == "world"
+    assert report["waypoint_clearance_m"] is None and w["waypoints_inserted"] == 0
     assert (plots / "straight.png").stat().st_size > 10_000
     assert recorded_entity_paths(rrd) >= SCENE_PATHS
     assert not list(tmp_path.glob("*.part"))
+
+
+# A pole on the only leg: its collision-free version needs a waypoint or two round the pole.
+POLE_WORLD = """name: pole
+floor: {size: [12, 12]}
+boxes:
+  - {center: [0, 0, 4], size: [0.6, 0.6, 8]}
+spawn: [-2, 0, 1.5]
+waypoints: [[2, 0, 1.5]]
+"""
+
+
+def evaluate_pole(tmp_path: Path, *args: str) -> tuple[str, dict[str, Any]]:
+    world, out = tmp_path / "pole.yaml", tmp_path / "ev.json"
+    world.write_text(POLE_WORLD)
+    res = CliRunner().invoke(
+        cli,
+        ["evaluate", *args, "--world", str(world), "--episodes", "1", "--json", str(out)],
+    )
+    assert res.exit_code == 0, res.output
+    return res.output, json.loads(out.read_text())
+
+
+def check_collision_free_report(report: dict[str, Any], task: str) -> None:
+    w = report["worlds"]["pole"]
+    assert report["task"] == task
+    assert report["waypoint_set"] == w["waypoint_set"] == "collision-free"
+    assert report["waypoint_clearance_m"] == 1.0
+    assert w["waypoints_inserted"] >= 1 and w["waypoints_total"] == 1 + w["waypoints_inserted"]
+    for key in ("episodes", "success_rate", "collisions", "min_clearance", "decision_ms"):
+        assert key in w
+    assert w["episodes"] == 1 and len(w["runs"]) == 1
+
+
+def test_potential_field_on_collision_free_waypoints(tmp_path: Path) -> None:
+    output, report = evaluate_pole(
+        tmp_path, "--controller", "potential-field", "--collision-free-waypoints"
+    )
+    assert "flying collision-free waypoints" in output and "collision-free waypoints" in output
+    check_collision_free_report(report, "oa")
+    assert report["worlds"]["pole"]["success_rate"] == 1.0
+
+
+@pytest.mark.slow
+def test_tracking_policy_flies_collision_free_waypoints(tmp_path: Path) -> None:
+    from dataclasses import replace
+
+    from rmfcli.rl.config import preset_config
+    from rmfcli.rl.train import train
+
+    # A few hundred steps: the policy need not fly well, only be a real tracking policy file.
+    cfg = preset_config(
+        "default", "tracking", (1,), steps=300, eval_episodes=1, checkpoint_steps=300
+    )  # type: ignore[arg-type]
+    cfg = replace(
+        cfg, expert=replace(cfg.expert, demo_steps=200, bc_epochs=2, critic_warmup_updates=20)
+    )
+    cfg = replace(cfg, algo=replace(cfg.algo, learning_starts=0, buffer_size=2000))
+    train(cfg, tmp_path / "run", log=lambda _: None, show_progress=False)
+    policy = str(tmp_path / "run" / "policy.pt")
+    # No --collision-free-waypoints: a tracking policy always flies them.
+    output, report = evaluate_pole(tmp_path, "--policy", policy)
+    assert "a tracking policy has no LiDAR" in output
+    check_collision_free_report(report, "tracking")
+    # Replay feeds LiDAR features, which a tracking policy does not take.
+    res = CliRunner().invoke(cli, ["replay", "--policy", policy])
+    assert res.exit_code == 2 and "a tracking policy; this command flies oa policies" in res.output
 
 
 def test_episodes_differ_by_jitter(tmp_path: Path) -> None:

@@ -152,6 +152,20 @@ def _fmt(value: Any, spec: str = ".2f") -> str:
     help="Write a top view per world with the flown trajectories into this folder.",
 )
 @CLOUD_EVERY
+@click.option(
+    "--collision-free-waypoints",
+    "collision_free",
+    is_flag=True,
+    help="Fly waypoints inserted so that every leg keeps --waypoint-clearance from all solids "
+    "(always on for a tracking policy, which has no LiDAR).",
+)
+@click.option(
+    "--waypoint-clearance",
+    type=click.FloatRange(min=0.0, min_open=True),
+    default=1.0,
+    show_default=True,
+    help="Clearance of the collision-free waypoints' legs, metres.",
+)
 @user_errors
 def evaluate(
     policy_path: Path | None,
@@ -165,18 +179,24 @@ def evaluate(
     json_path: Path | None,
     plot_dir: Path | None,
     cloud_every: int | None,
+    collision_free: bool,
+    waypoint_clearance: float,
 ) -> None:
     """Fly the evaluation worlds' waypoints in order and report per world and overall.
+
+    A tracking policy (its file says so) flies collision-free waypoints: the world's, with
+    waypoints inserted so that every leg keeps --waypoint-clearance from all solids.
+    --collision-free-waypoints flies an obstacle-avoidance policy or the baseline on them too.
 
     With --record and several worlds, the first episode of each world goes to
     STEM-WORLD.rrd beside the given path.
     """
-    from rmfcli.evaluate import controller_spec
+    from rmfcli.evaluate import TASKS, controller_spec, uses_collision_free_waypoints
     from rmfcli.evaluate import evaluate as run_evaluation
     from rmfcli.sim.world_file import bundled_worlds, load_world
 
     noise = parse_lidar_noise(lidar_noise)
-    spec = controller_spec(policy_path, controller == "potential-field")
+    spec = controller_spec(policy_path, controller == "potential-field", tasks=TASKS)
     names: list[str] = []
     for name in world_names:
         names += bundled_worlds() if name == "all" else [name]
@@ -185,6 +205,13 @@ def evaluate(
         from rmfcli.errors import ConfigError
 
         raise ConfigError(f"--record {record_path}: a rerun recording ends in .rrd")
+    if uses_collision_free_waypoints(spec, collision_free):
+        who = "a tracking policy has no LiDAR: it flies" if spec.task == "tracking" else "flying"
+        click.echo(
+            f"{who} collision-free waypoints (every leg ≥ {waypoint_clearance:g} m from any "
+            "solid; planning them first)",
+            err=True,
+        )
     report = run_evaluation(
         worlds,
         spec,
@@ -196,6 +223,8 @@ def evaluate(
         plot_dir=plot_dir,
         cloud_every=cloud_every,
         progress=lambda w, i, n: click.echo(f"{w}: episode {i + 1}/{n}", err=True),
+        collision_free=collision_free,
+        waypoint_clearance_m=waypoint_clearance,
     )
     _write_json(json_path, report)
     _print_evaluation(report)
@@ -211,9 +240,14 @@ def _print_evaluation(report: dict[str, Any]) -> None:
     from rich import box
     from rich.table import Table
 
+    waypoints = (
+        f"collision-free waypoints (legs ≥ {report['waypoint_clearance_m']:g} m)"
+        if report["waypoint_set"] == "collision-free"
+        else "the worlds' waypoints"
+    )
     table = Table(
-        title=f"{report['controller']}: {report['episodes']} episodes per world, seed "
-        f"{report['seed']}",
+        title=f"{report['controller']} ({report['task']}): {report['episodes']} episodes per "
+        f"world, seed {report['seed']}, {waypoints}",
         title_justify="left",
         box=box.SIMPLE_HEAD,
         pad_edge=False,
