@@ -42,6 +42,7 @@ class PotentialFieldGains:
         repulsion: strength of the repulsion, m²/s.
         body_radius_m: subtracted from each range (the RMF's half-diagonal).
         tangential: gain of the sideways slide around an obstacle that blocks the goal.
+        side_bias: how far (cosine) the goal must lie clockwise before the slide turns clockwise.
     """
 
     position: float = 0.8
@@ -51,6 +52,7 @@ class PotentialFieldGains:
     repulsion: float = 0.4
     body_radius_m: float = 0.25
     tangential: float = 0.5
+    side_bias: float = 0.3
 
 
 def attraction_velocity(
@@ -118,10 +120,16 @@ class PotentialFieldController:
         fade = np.clip((norm - g.body_radius_m) / g.influence_m, 0.0, 1.0)
         v_rep = -g.repulsion * fade * (push @ self._directions)
         # Where the repulsion opposes the attraction (an obstacle between the RMF and the goal)
-        # the field has a saddle; a tangential term, turned towards the goal's side, slides
-        # around it instead of stalling there.
+        # the field has a saddle; a tangential term slides around the obstacle instead of
+        # stalling there. It turns towards the goal's side, but counter-clockwise (seen from
+        # above) unless the goal lies clearly clockwise: a side chosen by the sign alone would
+        # switch right at the symmetric saddle, where a policy cloned from the field then
+        # averages both sides to zero and stalls. The bias moves the switch off the symmetric
+        # line, to where the attraction already has a sideways part.
         tangent = np.stack([-v_rep[:, 1], v_rep[:, 0], np.zeros(len(v_rep))], axis=1)
-        side = np.where(np.einsum("ij,ij->i", tangent, error) < 0.0, -1.0, 1.0)[:, None]
+        t_dot_e = np.einsum("ij,ij->i", tangent, error)
+        t_norm = np.linalg.norm(tangent, axis=1)
+        side = np.where(t_dot_e < -g.side_bias * t_norm * norm[:, 0], -1.0, 1.0)[:, None]
         rep_norm = np.linalg.norm(v_rep, axis=1, keepdims=True)
         opposing = np.clip(
             -np.einsum("ij,ij->i", v_rep, error)[:, None] / np.maximum(rep_norm * norm, 1e-9),

@@ -46,7 +46,7 @@ class AlgoConfig:
     buffer_size: int = 300_000
     learning_starts: int = 1000
     action_noise_std: float = 0.1
-    net_arch: tuple[int, ...] = (64, 64)
+    net_arch: tuple[int, ...] = (128, 128)
     n_steps: int = 1
     policy_delay: int = 2
     target_policy_noise: float = 0.2
