@@ -52,6 +52,7 @@ WORLD_MIN_TIME_S = 60.0
 # Training episodes end when the RMF leaves the arena by this much, or climbs above this.
 OUT_OF_BOUNDS_MARGIN_M = 1.0
 MAX_TRAINING_Z_M = 8.0
+WORLD_BOUNDS_MARGIN_M = 5.0
 
 
 @dataclass(frozen=True)
@@ -162,6 +163,11 @@ class RmfEnv(gym.Env[npt.NDArray[np.float32], npt.NDArray[np.float32]]):
 
             world_obj = load_world(cfg.world)
         self._fixed_world = world_obj
+        # A world flight ends as a failure this far outside everything the world holds.
+        self._world_bounds = (np.full(3, -np.inf), np.full(3, np.inf))
+        if world_obj is not None:
+            lo, hi = world_obj.extent()
+            self._world_bounds = (lo - WORLD_BOUNDS_MARGIN_M, hi + WORLD_BOUNDS_MARGIN_M)
         if world_obj is not None and len(world_obj.waypoints) == 0:
             raise ConfigError(f"world {world_obj.name!r} has no waypoints to fly")
 
@@ -273,11 +279,10 @@ class RmfEnv(gym.Env[npt.NDArray[np.float32], npt.NDArray[np.float32]]):
         state = physics.state()
         if self.world is not None and self.world.floor_size is not None and state.position[2] < 0.0:
             collision = True
-        # A training episode that leaves the arena can only drift further; it ends as a failure
-        # with the collision penalty, so returns stay bounded.
-        out_of_bounds = (
-            self._fixed_world is None and not collision and self._out_of_bounds(state.position)
-        )
+        # An episode that leaves the arena (a training stage) or the world's extent can only
+        # drift further; it ends as a failure — with the collision penalty, so returns stay
+        # bounded — instead of flying on to the time limit.
+        out_of_bounds = not collision and self._out_of_bounds(state.position)
         self._scan(state.position, state.rotation_world_body)
         self._elapsed_steps += 1
         self._steps_since_shuffle += 1
@@ -323,6 +328,9 @@ class RmfEnv(gym.Env[npt.NDArray[np.float32], npt.NDArray[np.float32]]):
         return obs, float(reward), terminated, truncated, info
 
     def _out_of_bounds(self, position: npt.NDArray[np.float64]) -> bool:
+        if self._fixed_world is not None:
+            lo, hi = self._world_bounds
+            return bool(np.any(position < lo) or np.any(position > hi))
         half = 0.5 * FLOOR_SIZE_M + OUT_OF_BOUNDS_MARGIN_M
         return bool(
             abs(position[0]) > half or abs(position[1]) > half or position[2] > MAX_TRAINING_Z_M
