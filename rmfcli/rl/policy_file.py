@@ -157,6 +157,9 @@ def load_policy(path: str | Path) -> Policy:
     path = Path(path)
     if not path.is_file():
         raise PolicyError(f"{path}: no such policy file (train one with `rmfcli train`)")
+    # A 2-layer MLP on one observation: intra-op threads only add synchronisation (measured
+    # 23 µs a call on one thread against 7.7 ms on two while the other core was busy).
+    torch.set_num_threads(1)
     extra = {METADATA_FILE: ""}
     try:
         module = torch.jit.load(str(path), map_location="cpu", _extra_files=extra)
@@ -171,4 +174,12 @@ def load_policy(path: str | Path) -> Policy:
             f"{path}: a TorchScript file without rmfcli metadata; export it with `rmfcli train`"
         )
     module.eval()
-    return Policy(module=module, metadata=metadata, path=path)
+    policy = Policy(module=module, metadata=metadata, path=path)
+    # TorchScript's profiling executor optimises a module over its first calls (tens of ms
+    # each); run them here so that no flight counts them as decision time.
+    size = int(metadata.get("observation_size", 0))
+    if size > 0:
+        for _ in range(3):
+            policy(np.zeros((1, size), dtype=np.float32))
+            policy(np.zeros(size, dtype=np.float32))
+    return policy
