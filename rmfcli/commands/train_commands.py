@@ -63,6 +63,11 @@ def _positive(ctx: click.Context, param: click.Parameter, value: int | None) -> 
     help="Evaluation episodes after each stage (default 100).",
 )
 @click.option(
+    "--lidar-noise",
+    default=None,
+    help="Train with corrupted scans, e.g. range=0.02,dropout=0.05,mist=0.0002 (as evaluate).",
+)
+@click.option(
     "--checkpoint-steps",
     type=int,
     default=None,
@@ -107,6 +112,7 @@ def train(
     num_envs: int | None,
     demo_steps: int | None,
     eval_episodes: int | None,
+    lidar_noise: str | None,
     checkpoint_steps: int | None,
     keep_buffer: bool | None,
     init_policy: Path | None,
@@ -151,6 +157,7 @@ def train(
         num_envs=num_envs,
         eval_episodes=eval_episodes,
         checkpoint_steps=checkpoint_steps,
+        lidar_noise=_noise_dict(lidar_noise),
         keep_buffer=keep_buffer,
     )
     if demo_steps is not None:
@@ -166,6 +173,16 @@ def train(
         cfg, out, init_policy=init_policy, log=click.echo, show_progress=not no_progress
     )
     _summary(results, out)
+
+
+def _noise_dict(text: str | None) -> dict[str, float] | None:
+    if text is None:
+        return None
+    from dataclasses import asdict
+
+    from rmfcli.commands.fly_commands import parse_lidar_noise
+
+    return asdict(parse_lidar_noise(text))
 
 
 def _summary(results: list, out: Path) -> None:

@@ -25,8 +25,14 @@ def env_config(cfg: TrainConfig, stage: int) -> EnvConfig:
         r_collision=base.r_collision * s.collision,
         dense_scale=s.dense,
     )
+    from rmfcli.sim.lidar import LidarNoise
+
     return EnvConfig(
-        task=cfg.controller, stage=stage, lidar_profile=cfg.lidar_profile, reward=reward
+        task=cfg.controller,
+        stage=stage,
+        lidar_profile=cfg.lidar_profile,
+        lidar_noise=LidarNoise(**cfg.lidar_noise),
+        reward=reward,
     )
 
 

@@ -92,7 +92,7 @@ def _export(model: Any, cfg: TrainConfig, env_cfg: Any, stage: int, path: Path) 
         stage=stage,
         steps=int(model.num_timesteps),
         seed=cfg.seed,
-        extra={"controller": cfg.controller, "algo": cfg.algo.name},
+        extra={"controller": cfg.controller, "algo": cfg.algo.name, "lidar_noise": cfg.lidar_noise},
     )
     return save_policy(module, meta, path)
 
