@@ -114,6 +114,18 @@ def tracking_term(s_te: FloatArray, params: RewardParams) -> float:
     return 1.0 - math.exp(dist**2 / (2.0 * params.sigma_te))
 
 
+def _terminal_reward(
+    action: FloatArray, reached: bool, collision: bool, params: RewardParams
+) -> float | None:
+    """The first two branches of Eq. 6.10 / 6.12 (goal first, as the thesis orders them), or
+    None when neither applies."""
+    if reached:
+        return -params.dense_scale * action_cost(action, params.r) + params.r_goal
+    if collision:
+        return -params.dense_scale * action_cost(action, params.r) - params.r_collision
+    return None
+
+
 def oa_reward(
     s_odom: FloatArray,
     s_pc: FloatArray,
@@ -123,13 +135,11 @@ def oa_reward(
     collision: bool,
     params: RewardParams,
 ) -> float:
-    """The obstacle-avoidance reward r_t (Eq. 6.10); goal first, as the thesis orders it."""
-    k = params.dense_scale
-    if reached:
-        return -k * action_cost(action, params.r) + params.r_goal
-    if collision:
-        return -k * action_cost(action, params.r) - params.r_collision
-    return k * (
+    """The obstacle-avoidance reward r_t (Eq. 6.10)."""
+    terminal = _terminal_reward(action, reached, collision, params)
+    if terminal is not None:
+        return terminal
+    return params.dense_scale * (
         quadratic_reward(s_odom, action, params.q, params.r)
         + obstacle_reward(s_pc, params.sigma_stack)
     )
@@ -145,12 +155,10 @@ def tracking_reward(
     params: RewardParams,
 ) -> float:
     """The tracking reward (Eq. 6.12): Eq. 6.10 with r_te in place of r_obst."""
-    k = params.dense_scale
-    if reached:
-        return -k * action_cost(action, params.r) + params.r_goal
-    if collision:
-        return -k * action_cost(action, params.r) - params.r_collision
+    terminal = _terminal_reward(action, reached, collision, params)
+    if terminal is not None:
+        return terminal
     r_te = tracking_term(s_te, params) if params.tracking_weight else 0.0
-    return k * (
+    return params.dense_scale * (
         quadratic_reward(s_odom, action, params.q, params.r) + params.tracking_weight * r_te
     )
