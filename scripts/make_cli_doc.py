@@ -1,6 +1,6 @@
 """Write docs/cli.md from the commands' own help, so the reference cannot drift from the code.
 
-    .venv/bin/python scripts/make_cli_doc.py
+.venv/bin/python scripts/make_cli_doc.py
 """
 
 from __future__ import annotations

@@ -1,6 +1,6 @@
 """Side-by-side Markdown table of `rmfcli evaluate --json` reports (docs/results.md).
 
-    .venv/bin/python scripts/results_table.py results/eval-oa.json results/eval-pf.json ...
+.venv/bin/python scripts/results_table.py results/eval-oa.json results/eval-pf.json ...
 """
 
 from __future__ import annotations
@@ -29,7 +29,9 @@ def main() -> None:
                 f"clear. {w['min_clearance']:.2f} m, dev. {w['mean_path_deviation']:.2f} m, "
                 f"{w['time_s']:.0f} s, {w['decision_ms']:.2f} ms"
             )
-        lines.append(f"| {'**overall**' if world == 'overall' else world} | " + " | ".join(cells) + " |")
+        lines.append(
+            f"| {'**overall**' if world == 'overall' else world} | " + " | ".join(cells) + " |"
+        )
     print("\n".join(lines))
 
 
