@@ -33,15 +33,10 @@ def _median_time_s(fn: Callable[[], Any], repeats: int, warmup: int = 2) -> floa
     return statistics.median(times)
 
 
-def bench_raycasting(repeats: int = 20) -> dict[str, Any]:
-    """Rays/s of both backends on the same stage-4 layout and the same sensor poses."""
+def _raycast_scene(world: Any, poses: list[Any], repeats: int) -> dict[str, Any]:
     from rmfcli.sim.lidar import Lidar
-    from rmfcli.sim.stages import STAGES, random_layout, random_spawn_goal
 
-    rng = np.random.default_rng(0)
-    world = random_layout(STAGES[4], rng)
-    poses = [random_spawn_goal(world, 6.0, rng)[0] for _ in range(8)]
-    out: dict[str, Any] = {"scene": "stage 4 layout (seed 0)", "rays_per_scan": 0, "backends": {}}
+    out: dict[str, Any] = {"rays_per_scan": 0, "backends": {}}
     for backend in ("open3d", "pybullet"):
         lidar = Lidar("os1-64", backend)
         lidar.set_world(world)
@@ -60,6 +55,29 @@ def bench_raycasting(repeats: int = 20) -> dict[str, Any]:
     o3d, pyb = out["backends"]["open3d"], out["backends"]["pybullet"]
     out["open3d_over_pybullet"] = o3d["rays_per_s"] / pyb["rays_per_s"]
     return out
+
+
+def bench_raycasting(repeats: int = 20) -> dict[str, Any]:
+    """Rays/s of both backends on the same scenes and sensor poses: a stage-4 layout (boxes and
+    pyramids) and the `field-obstacles` world (boxes and cylinders, which PyBullet finds
+    harder)."""
+    from rmfcli.sim.stages import STAGES, random_layout, random_spawn_goal
+    from rmfcli.sim.world_file import load_world
+
+    rng = np.random.default_rng(0)
+    stage4 = random_layout(STAGES[4], rng)
+    field = load_world("field-obstacles")
+    scenes = {
+        "stage 4 layout (seed 0)": (
+            stage4,
+            [random_spawn_goal(stage4, 6.0, rng)[0] for _ in range(8)],
+        ),
+        "field-obstacles world": (field, [np.asarray(w) for w in field.waypoints[::3]]),
+    }
+    out = {name: _raycast_scene(w, poses, repeats) for name, (w, poses) in scenes.items()}
+    first = next(iter(out.values()))
+    # The stage-4 scene stays the headline numbers (the keys older reports had).
+    return {"scene": next(iter(out)), **first, "scenes": out}
 
 
 def bench_features(repeats: int = 200) -> dict[str, Any]:
@@ -205,7 +223,13 @@ def markdown(result: dict[str, Any]) -> str:
         f"{o3d['rays_per_s'] / 1e6:.1f} M rays/s | |",
         f"| ray casting, PyBullet `rayTestBatch`, same scene and poses | {pyb['ms_per_scan']:.1f} ms/scan, "
         f"{pyb['rays_per_s'] / 1e6:.2f} M rays/s | |",
-        f"| Open3D / PyBullet rays/s | ×{rc['open3d_over_pybullet']:.1f} | ≥ ×20 |",
+        f"| Open3D / PyBullet rays/s, {rc['scene']} | ×{rc['open3d_over_pybullet']:.1f} | ≥ ×20 |",
+        *(
+            f"| Open3D / PyBullet rays/s, {name} ({sc['backends']['open3d']['ms_per_scan']:.2f} "
+            f"against {sc['backends']['pybullet']['ms_per_scan']:.1f} ms/scan) | "
+            f"×{sc['open3d_over_pybullet']:.1f} | ≥ ×20 |"
+            for name, sc in list(rc.get("scenes", {}).items())[1:]
+        ),
         f"| features, simulator path (range image, 12,800 rays) | {ft['range_image_12800_us']:.0f} µs | |",
         f"| features, any cloud, 12,800 points | {ft['cloud_12800_us']:.0f} µs | |",
         f"| features, any cloud, 28,800 points | {ft['cloud_28800_us']:.0f} µs | |",
