@@ -274,9 +274,9 @@ def markdown(result: dict[str, Any]) -> str:
     data = result.get("data")
     if data:
         lines += ["## Recorded data", ""]
-        rows = data.get("markdown_rows") if isinstance(data, dict) else None
+        rows = data.get("rows") if isinstance(data, dict) else None
         if rows:
-            lines += ["| what | value | goal |", "|---|---|---|", *rows, ""]
+            lines += [*rows, ""]
         else:
             lines += ["```json", json.dumps(data, indent=2), "```", ""]
     lines += [
