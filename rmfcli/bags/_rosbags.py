@@ -93,7 +93,28 @@ def _reader_error(path: Path, what: str, err: Exception) -> BagError:
     return BagError(f"{path}: cannot read it as a {what} ({detail})")
 
 
-class Ros1BagBackend:
+class _IndexedReader:
+    """What the rosbags ROS 1 and ROS 2 readers answer alike from their index."""
+
+    _reader: Any
+    encoding: str
+
+    def topics(self) -> list[TopicInfo]:
+        counts: dict[str, list[Any]] = {}
+        for c in self._reader.connections:
+            entry = counts.setdefault(c.topic, [c.msgtype, 0])
+            entry[1] += c.msgcount
+        return [
+            TopicInfo(t, normalize_msgtype(v[0]), v[1], self.encoding) for t, v in counts.items()
+        ]
+
+    def time_span(self) -> tuple[int, int]:
+        if not self._reader.message_count:
+            return 0, 0
+        return int(self._reader.start_time), int(self._reader.end_time)
+
+
+class Ros1BagBackend(_IndexedReader):
     """A ROS 1 bag (v2.0; uncompressed, bz2 or lz4 chunks)."""
 
     format = "ros1-bag"
@@ -113,20 +134,6 @@ class Ros1BagBackend:
         self.types = TypeSystem(ros1=True)
         for c in self._reader.connections:
             self.types.add_msg(c.msgtype, c.msgdef.data)
-
-    def topics(self) -> list[TopicInfo]:
-        counts: dict[str, list[Any]] = {}
-        for c in self._reader.connections:
-            entry = counts.setdefault(c.topic, [c.msgtype, 0])
-            entry[1] += c.msgcount
-        return [
-            TopicInfo(t, normalize_msgtype(v[0]), v[1], self.encoding) for t, v in counts.items()
-        ]
-
-    def time_span(self) -> tuple[int, int]:
-        if not self._reader.message_count:
-            return 0, 0
-        return int(self._reader.start_time), int(self._reader.end_time)
 
     def compression(self) -> str | None:
         """Chunk compression of the first chunk: None, 'bz2' or 'lz4'."""
@@ -163,7 +170,7 @@ def _storage_id(folder: Path) -> str:
         raise BagError(f"{folder}/metadata.yaml: not a ROS 2 bag description ({err})") from err
 
 
-class Ros2DirBackend:
+class Ros2DirBackend(_IndexedReader):
     """A ROS 2 bag folder (metadata.yaml + sqlite3 or mcap storage)."""
 
     encoding = "cdr"
@@ -186,20 +193,6 @@ class Ros2DirBackend:
                 self.types.add_msg(c.msgtype, c.msgdef.data)
             elif c.msgdef.format == MessageDefinitionFormat.IDL:
                 self.types.add_idl(c.msgdef.data, c.msgtype)
-
-    def topics(self) -> list[TopicInfo]:
-        counts: dict[str, list[Any]] = {}
-        for c in self._reader.connections:
-            entry = counts.setdefault(c.topic, [c.msgtype, 0])
-            entry[1] += c.msgcount
-        return [
-            TopicInfo(t, normalize_msgtype(v[0]), v[1], self.encoding) for t, v in counts.items()
-        ]
-
-    def time_span(self) -> tuple[int, int]:
-        if not self._reader.message_count:
-            return 0, 0
-        return int(self._reader.start_time), int(self._reader.end_time)
 
     def messages(self, topics: Collection[str] | None = None) -> Iterator[RawMessage]:
         conns = [c for c in self._reader.connections if topics is None or c.topic in topics]
