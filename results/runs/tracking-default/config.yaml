@@ -1,0 +1,106 @@
+preset: default
+controller: tracking
+stages:
+- 1
+- 2
+steps: null
+seed: 0
+num_envs: 1
+eval_episodes: 100
+checkpoint_steps: 10000
+keep_buffer: true
+lidar_profile: os1-64
+steps_per_stage:
+  1: 20000
+  2: 20000
+algo:
+  name: td3
+  learning_rate: 0.001
+  batch_size: 256
+  gamma: 0.98
+  tau: 0.005
+  buffer_size: 300000
+  learning_starts: 1000
+  action_noise_std: 0.1
+  net_arch:
+  - 64
+  - 64
+  n_steps: 1
+  policy_delay: 2
+  target_policy_noise: 0.2
+  expert_weight: 1.0
+  q_weight: 0.25
+expert:
+  demo_steps: 10000
+  demo_noise_std: 0.3
+  bc_epochs: 30
+  critic_warmup_updates: 2000
+reward_scale:
+  dense: 0.1
+  goal: 1.0
+  collision: 10.0
+resolved:
+  session 1:
+    steps: 20000
+    epochs: 10.0
+    thesis_epochs: 750
+    delta_max_m: 4.0
+    episode_s: 30.0
+    decision_hz: 10
+    reward:
+      q:
+      - 0.6
+      - 0.6
+      - 1.0
+      - 0.03
+      - 0.03
+      - 0.05
+      r:
+      - 0.001
+      - 0.001
+      - 0.001
+      r_goal: 10.0
+      r_collision: 100.0
+      sigma_stack:
+      - 0.15
+      - 0.2
+      - 0.15
+      delta_r_m: 0.25
+      delta_v_mps: 0.3
+      r_outside: 0.0
+      sigma_te: 5.0
+      delta_track_m: 1.0
+      tracking_weight: 0.0
+      dense_scale: 0.1
+  session 2:
+    steps: 20000
+    epochs: 10.0
+    thesis_epochs: 500
+    delta_max_m: 4.0
+    episode_s: 30.0
+    decision_hz: 10
+    reward:
+      q:
+      - 0.6
+      - 0.6
+      - 1.0
+      - 0.03
+      - 0.03
+      - 0.05
+      r:
+      - 0.001
+      - 0.001
+      - 0.001
+      r_goal: 10.0
+      r_collision: 100.0
+      sigma_stack:
+      - 0.15
+      - 0.2
+      - 0.15
+      delta_r_m: 0.25
+      delta_v_mps: 0.3
+      r_outside: 0.11
+      sigma_te: 5.0
+      delta_track_m: 1.0
+      tracking_weight: 1.0
+      dense_scale: 0.1
