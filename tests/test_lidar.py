@@ -145,3 +145,23 @@ def test_points_are_in_the_body_frame() -> None:
     # Body x points to world +y, so the wall at world x = 3 is at body y = −3.
     assert len(pts) > 1000
     np.testing.assert_allclose(pts[:, 1], -3.0, atol=0.01)
+
+
+def test_worlds_show_checks_the_lidar_profile() -> None:
+    from click.testing import CliRunner
+
+    from rmfcli.cli import cli
+
+    bad = CliRunner().invoke(cli, ["worlds", "show", "straight", "--lidar-profile", "hdl-64"])
+    assert bad.exit_code == 2
+    err = bad.stderr.strip().splitlines()
+    assert len(err) == 1 and "known profiles: os1-64, puck-lite" in err[0]
+    good = CliRunner().invoke(
+        cli, ["worlds", "show", "straight", "--lidar-profile", "puck-lite", "--json"]
+    )
+    assert good.exit_code == 0, good.output
+    import json
+
+    view = json.loads(good.stdout)["lidar_at_spawn"]
+    assert view["rays"] == 28_800 and 0 < view["returns"] <= view["rays"]
+    assert 0.3 <= view["nearest_m"] < 5.0  # the spawn sits in a 2.5–2.7 m wide passage

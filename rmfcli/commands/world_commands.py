@@ -97,18 +97,27 @@ def worlds_group(ctx: click.Context) -> None:
     default=None,
     help="Also save a top view of the world as this PNG.",
 )
+@click.option(
+    "--lidar-profile",
+    default="os1-64",
+    show_default=True,
+    help="LiDAR profile for the view from the spawn (os1-64, puck-lite).",
+)
 @click.option("--json", "as_json", is_flag=True, help="Print JSON instead of a table.")
 @user_errors
-def show_cmd(world: str, plot_path: Path | None, as_json: bool) -> None:
+def show_cmd(world: str, plot_path: Path | None, lidar_profile: str, as_json: bool) -> None:
     """Check WORLD (a bundled name or a .yaml file) and print its summary.
 
     A bad world file is reported as one line naming the file, the line and the reason,
     and the command exits with status 2.
     """
+    from rmfcli.sim.lidar_profiles import get_profile
     from rmfcli.sim.world_file import load_world
 
+    profile = get_profile(lidar_profile)
     w = load_world(world)
     summary = world_summary(w)
+    summary["lidar_at_spawn"] = spawn_view(w, profile.name)
     if plot_path is not None:
         from rmfcli.sim.world_plot import plot_world
 
@@ -151,6 +160,31 @@ def show_cmd(world: str, plot_path: Path | None, as_json: bool) -> None:
         ", ".join(f"{axis} {a:.1f}…{b:.1f}" for axis, a, b in zip("xyz", lo, hi, strict=True))
         + " m",
     )
+    view = summary["lidar_at_spawn"]
+    table.add_row(
+        "LiDAR at spawn",
+        f"{view['profile']}: {view['returns']} of {view['rays']} rays return, nearest "
+        f"{view['nearest_m']:.2f} m",
+    )
     if plot_path is not None:
         table.add_row("plot", str(plot_path))
     Console().print(table)
+
+
+def spawn_view(world: World, profile: str) -> dict[str, Any]:
+    """One scan of ``profile`` from the world's spawn (Open3D backend): what the RMF sees first."""
+    import numpy as np
+
+    from rmfcli.sim.lidar import Lidar
+
+    lidar = Lidar(profile, "open3d")
+    lidar.set_world(world)
+    ranges = lidar.scan(np.asarray(world.spawn, dtype=np.float64), np.eye(3))
+    lidar.close()
+    hits = ranges[np.isfinite(ranges)]
+    return {
+        "profile": profile,
+        "rays": len(ranges),
+        "returns": len(hits),
+        "nearest_m": float(hits.min()) if len(hits) else float("inf"),
+    }
