@@ -98,6 +98,8 @@ class _IndexedReader:
 
     _reader: Any
     encoding: str
+    kind: str  # what the file is, for error messages
+    path: Path
 
     def topics(self) -> list[TopicInfo]:
         counts: dict[str, list[Any]] = {}
@@ -113,12 +115,26 @@ class _IndexedReader:
             return 0, 0
         return int(self._reader.start_time), int(self._reader.end_time)
 
+    def messages(self, topics: Collection[str] | None = None) -> Iterator[RawMessage]:
+        conns = [c for c in self._reader.connections if topics is None or c.topic in topics]
+        if topics is not None and not conns:
+            return
+        try:
+            for c, t, data in self._reader.messages(connections=conns):
+                yield RawMessage(c.topic, normalize_msgtype(c.msgtype), int(t), data, c)
+        except Exception as err:
+            raise _reader_error(self.path, f"{self.kind} (truncated or corrupt?)", err) from err
+
+    def close(self) -> None:
+        self._reader.close()
+
 
 class Ros1BagBackend(_IndexedReader):
     """A ROS 1 bag (v2.0; uncompressed, bz2 or lz4 chunks)."""
 
     format = "ros1-bag"
     encoding = "ros1"
+    kind = "ROS 1 bag"
 
     def __init__(self, path: Path) -> None:
         from rosbags.rosbag1 import Reader
@@ -145,19 +161,6 @@ class Ros1BagBackend(_IndexedReader):
             return None if name in (None, "none") else name
         return None
 
-    def messages(self, topics: Collection[str] | None = None) -> Iterator[RawMessage]:
-        conns = [c for c in self._reader.connections if topics is None or c.topic in topics]
-        if topics is not None and not conns:
-            return
-        try:
-            for c, t, data in self._reader.messages(connections=conns):
-                yield RawMessage(c.topic, normalize_msgtype(c.msgtype), int(t), data, c)
-        except Exception as err:
-            raise _reader_error(self.path, "ROS 1 bag (truncated or corrupt?)", err) from err
-
-    def close(self) -> None:
-        self._reader.close()
-
 
 def _storage_id(folder: Path) -> str:
     """The storage plugin a ROS 2 bag folder names in its metadata.yaml."""
@@ -174,6 +177,7 @@ class Ros2DirBackend(_IndexedReader):
     """A ROS 2 bag folder (metadata.yaml + sqlite3 or mcap storage)."""
 
     encoding = "cdr"
+    kind = "ROS 2 bag"
 
     def __init__(self, path: Path) -> None:
         from rosbags.interfaces import MessageDefinitionFormat
@@ -193,19 +197,6 @@ class Ros2DirBackend(_IndexedReader):
                 self.types.add_msg(c.msgtype, c.msgdef.data)
             elif c.msgdef.format == MessageDefinitionFormat.IDL:
                 self.types.add_idl(c.msgdef.data, c.msgtype)
-
-    def messages(self, topics: Collection[str] | None = None) -> Iterator[RawMessage]:
-        conns = [c for c in self._reader.connections if topics is None or c.topic in topics]
-        if topics is not None and not conns:
-            return
-        try:
-            for c, t, data in self._reader.messages(connections=conns):
-                yield RawMessage(c.topic, normalize_msgtype(c.msgtype), int(t), data, c)
-        except Exception as err:
-            raise _reader_error(self.path, "ROS 2 bag (truncated or corrupt?)", err) from err
-
-    def close(self) -> None:
-        self._reader.close()
 
 
 class Db3Backend:
