@@ -109,7 +109,7 @@ def _init_from_policy(model: Any, path: Path, cfg: TrainConfig, env_cfg: Any) ->
         env_cfg.features if cfg.controller == "oa" else None,
         source=f"the {cfg.controller} controller being trained",
     )
-    state = {k: v for k, v in policy.module.mu.state_dict().items()}
+    state = dict(policy.module.mu.state_dict())
     try:
         model.actor.mu.load_state_dict(state)
         model.actor_target.mu.load_state_dict(state)

@@ -13,7 +13,6 @@ world (a bundled name, a YAML file or a ``World``) whose waypoints are flown in 
 
 from __future__ import annotations
 
-import math
 from dataclasses import asdict, dataclass, field, replace
 from typing import Any, Literal
 
@@ -356,7 +355,6 @@ class RmfEnv(gym.Env[npt.NDArray[np.float32], npt.NDArray[np.float32]]):
         return np.concatenate([s_odom, [s_te]]).astype(np.float32)
 
     def _info(self, state: Any, collision: bool, reached: bool) -> dict[str, Any]:
-        finite = self._ranges[np.isfinite(self._ranges)]
         return {
             "position": state.position.copy(),
             "velocity": state.velocity.copy(),
@@ -365,7 +363,8 @@ class RmfEnv(gym.Env[npt.NDArray[np.float32], npt.NDArray[np.float32]]):
             "collision": bool(collision),
             "reached": bool(reached),
             "is_success": bool(reached),
-            "min_distance": float(finite.min()) if len(finite) else math.inf,
+            # Misses are inf, so the plain minimum is inf when nothing returned.
+            "min_distance": float(self._ranges.min()),
             "waypoint_index": int(self._waypoint_index),
             "waypoints_reached": int(self._waypoint_index + (1 if reached else 0)),
             "time_s": self._elapsed_steps * self.decision_dt_s,
