@@ -132,7 +132,7 @@ def fly_episode(
             info["time_s"],
             info["position"],
             info["quaternion_xyzw"],
-            lidar_points_body=env.lidar_points_body(),
+            lidar_points_body=env.lidar_points_body,
             features_m=env.features,
             scalars={
                 "action/x": float(action[0]),

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import os
 from collections import defaultdict
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any, Protocol
 
@@ -43,7 +44,7 @@ class Recorder(Protocol):
     """What a flying command logs; ``NullRecorder`` and ``RerunRecorder`` implement it.
 
     ``cloud_every`` is the rate of full clouds: ``log_step`` logs the LiDAR scan itself at
-    every n-th step; whoever calls ``log_cloud`` asks ``cloud_every`` first (0: never), so
+    every n-th step (pass it as a callable so that it is built only then); whoever calls ``log_cloud`` asks ``cloud_every`` first (0: never), so
     no cloud is transformed into {w} for a recording that would drop it.
     """
 
@@ -58,7 +59,7 @@ class Recorder(Protocol):
         position_world: FloatArray,
         quaternion_xyzw: FloatArray,
         *,
-        lidar_points_body: FloatArray | None = None,
+        lidar_points_body: FloatArray | Callable[[], FloatArray] | None = None,
         features_m: FloatArray | None = None,
         scalars: dict[str, float] | None = None,
     ) -> None: ...
@@ -179,7 +180,7 @@ class RerunRecorder:
         position_world: FloatArray,
         quaternion_xyzw: FloatArray,
         *,
-        lidar_points_body: FloatArray | None = None,
+        lidar_points_body: FloatArray | Callable[[], FloatArray] | None = None,
         features_m: FloatArray | None = None,
         scalars: dict[str, float] | None = None,
     ) -> None:
@@ -194,9 +195,11 @@ class RerunRecorder:
             ),
         )
         if lidar_points_body is not None and self._steps % self.cloud_every == 0:
+            # A callable is evaluated only here: most steps log no scan, and building one
+            # costs more than the rest of the step's logging.
+            points = lidar_points_body() if callable(lidar_points_body) else lidar_points_body
             rec.log(
-                "world/rmf/lidar",
-                rr.Points3D(np.asarray(lidar_points_body, dtype=np.float32), radii=0.02),
+                "world/rmf/lidar", rr.Points3D(np.asarray(points, dtype=np.float32), radii=0.02)
             )
         if features_m is not None:
             rec.log(
