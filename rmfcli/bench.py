@@ -1,6 +1,7 @@
 """``make bench``: speed of the simulator's parts, measured in one run (ratios, not absolutes).
 
-Measured on one core: Open3D casts with one thread, PyBullet's ``rayTestBatch`` with one. The
+Measured on one core (Open3D casts with one thread, PyBullet's ``rayTestBatch`` with one),
+and ray casting also with every core for each backend. The
 machine is noisy, so each figure is the median of several repeats and comparisons are made
 between numbers of the same run.
 """
@@ -33,12 +34,12 @@ def _median_time_s(fn: Callable[[], Any], repeats: int, warmup: int = 2) -> floa
     return statistics.median(times)
 
 
-def _raycast_scene(world: Any, poses: list[Any], repeats: int) -> dict[str, Any]:
+def _raycast_scene(world: Any, poses: list[Any], repeats: int, threads: int) -> dict[str, Any]:
     from rmfcli.sim.lidar import Lidar
 
-    out: dict[str, Any] = {"rays_per_scan": 0, "backends": {}}
+    out: dict[str, Any] = {"rays_per_scan": 0, "threads": threads, "backends": {}}
     for backend in ("open3d", "pybullet"):
-        lidar = Lidar("os1-64", backend)
+        lidar = Lidar("os1-64", backend, threads=threads)
         lidar.set_world(world)
         out["rays_per_scan"] = lidar.profile.rays
         directions = lidar.directions_body  # the rays of an unrotated sensor, {w} = {b}
@@ -60,7 +61,8 @@ def _raycast_scene(world: Any, poses: list[Any], repeats: int) -> dict[str, Any]
 def bench_raycasting(repeats: int = 20) -> dict[str, Any]:
     """Rays/s of both backends on the same scenes and sensor poses: a stage-4 layout (boxes and
     pyramids) and the `field-obstacles` world (boxes and cylinders, which PyBullet finds
-    harder)."""
+    harder); each scene with one ray thread per backend (what each training environment gets)
+    and with every core for each backend (what one flight gets)."""
     from rmfcli.sim.stages import STAGES, random_layout, random_spawn_goal
     from rmfcli.sim.world_file import load_world
 
@@ -74,10 +76,15 @@ def bench_raycasting(repeats: int = 20) -> dict[str, Any]:
         ),
         "field-obstacles world": (field, [np.asarray(w) for w in field.waypoints[::3]]),
     }
-    out = {name: _raycast_scene(w, poses, repeats) for name, (w, poses) in scenes.items()}
+    out = {
+        name: _raycast_scene(w, poses, repeats, threads=1) for name, (w, poses) in scenes.items()
+    }
+    all_cores = {
+        name: _raycast_scene(w, poses, repeats, threads=0) for name, (w, poses) in scenes.items()
+    }
     first = next(iter(out.values()))
-    # The stage-4 scene stays the headline numbers (the keys older reports had).
-    return {"scene": next(iter(out)), **first, "scenes": out}
+    # The stage-4 scene on one thread stays the headline numbers (the keys older reports had).
+    return {"scene": next(iter(out)), **first, "scenes": out, "scenes_all_cores": all_cores}
 
 
 def bench_features(repeats: int = 200) -> dict[str, Any]:
@@ -202,34 +209,40 @@ def run_all(quick: bool = False) -> dict[str, Any]:
     return result
 
 
+def _raycast_rows(rc: dict[str, Any]) -> list[str]:
+    rows = []
+    for label, scenes in (
+        ("one thread each", rc["scenes"]),
+        ("every core each", rc.get("scenes_all_cores", {})),
+    ):
+        for name, sc in scenes.items():
+            o3d, pyb = sc["backends"]["open3d"], sc["backends"]["pybullet"]
+            rows.append(
+                f"| ray casting, {name}, {label}: Open3D (Embree) {o3d['ms_per_scan']:.2f} "
+                f"ms/scan ({o3d['rays_per_s'] / 1e6:.1f} M rays/s), PyBullet `rayTestBatch` "
+                f"{pyb['ms_per_scan']:.1f} ms/scan ({pyb['rays_per_s'] / 1e6:.2f} M rays/s) | "
+                f"×{sc['open3d_over_pybullet']:.1f} | ≥ ×20 |"
+            )
+    return rows
+
+
 def markdown(result: dict[str, Any]) -> str:
     rc, ft, env = result["raycasting"], result["features"], result["env"]
-    o3d, pyb = rc["backends"]["open3d"], rc["backends"]["pybullet"]
     eo, ep = env["open3d"], env["pybullet"]
     share = eo["share"]
     lines = [
         "# Benchmarks",
         "",
         f"Measured {result['date']} on {result['machine']['platform']}, Python "
-        f"{result['machine']['python']}, {result['machine']['cpus']} CPUs (one core used: one "
-        "Embree thread, one PyBullet ray thread). Medians of repeated runs; compare the ratios, "
+        f"{result['machine']['python']}, {result['machine']['cpus']} CPUs (one core used unless a row "
+        "says otherwise: one Embree thread, one PyBullet ray thread). Medians of repeated runs; compare the ratios, "
         "which come from the same run — this machine is noisy.",
         "",
         "## Simulator",
         "",
         "| what | value | goal |",
         "|---|---|---|",
-        f"| ray casting, Open3D (Embree), {rc['rays_per_scan']} rays | {o3d['ms_per_scan']:.2f} ms/scan, "
-        f"{o3d['rays_per_s'] / 1e6:.1f} M rays/s | |",
-        f"| ray casting, PyBullet `rayTestBatch`, same scene and poses | {pyb['ms_per_scan']:.1f} ms/scan, "
-        f"{pyb['rays_per_s'] / 1e6:.2f} M rays/s | |",
-        f"| Open3D / PyBullet rays/s, {rc['scene']} | ×{rc['open3d_over_pybullet']:.1f} | ≥ ×20 |",
-        *(
-            f"| Open3D / PyBullet rays/s, {name} ({sc['backends']['open3d']['ms_per_scan']:.2f} "
-            f"against {sc['backends']['pybullet']['ms_per_scan']:.1f} ms/scan) | "
-            f"×{sc['open3d_over_pybullet']:.1f} | ≥ ×20 |"
-            for name, sc in list(rc.get("scenes", {}).items())[1:]
-        ),
+        *_raycast_rows(rc),
         f"| features, simulator path (range image, 12,800 rays) | {ft['range_image_12800_us']:.0f} µs | |",
         f"| features, any cloud, 12,800 points | {ft['cloud_12800_us']:.0f} µs | |",
         f"| features, any cloud, 28,800 points | {ft['cloud_28800_us']:.0f} µs | |",

@@ -165,3 +165,20 @@ def test_worlds_show_checks_the_lidar_profile() -> None:
     view = json.loads(good.stdout)["lidar_at_spawn"]
     assert view["rays"] == 28_800 and 0 < view["returns"] <= view["rays"]
     assert 0.3 <= view["nearest_m"] < 5.0  # the spawn sits in a 2.5–2.7 m wide passage
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_every_core_casts_the_same_ranges_as_one_thread(backend: str) -> None:
+    # `make bench` compares the backends with one ray thread and with every core.
+    world = random_layout(STAGES[4], np.random.default_rng(4))
+    spawn, _ = random_spawn_goal(world, 4.0, np.random.default_rng(5))
+    one, every = Lidar("os1-64", backend, threads=1), Lidar("os1-64", backend, threads=0)
+    for lidar in (one, every):
+        lidar.set_world(world)
+    a, b = one.scan(spawn, np.eye(3)), every.scan(spawn, np.eye(3))
+    assert np.isfinite(a).mean() > 0.5
+    np.testing.assert_array_equal(a, b)
+    one.close()
+    every.close()
+    with pytest.raises(ConfigError, match="threads must be ≥ 0"):
+        Lidar("os1-64", backend, threads=-1)

@@ -41,7 +41,11 @@ class RaycastBackend(Protocol):
 
 
 class Open3DBackend:
-    """Embree ray casting over the world's triangle mesh (64-segment cylinders)."""
+    """Embree ray casting over the world's triangle mesh (64-segment cylinders).
+
+    Args:
+        threads: TBB threads per cast; 1 keeps a process on one core, 0 uses every core.
+    """
 
     def __init__(self, threads: int = 1) -> None:
         self._threads = threads
@@ -71,13 +75,15 @@ class PyBulletBackend:
 
     Args:
         max_range_m: rays are cast this far.
+        threads: ``rayTestBatch`` threads; 1 keeps a process on one core, 0 uses every core.
     """
 
-    def __init__(self, max_range_m: float) -> None:
+    def __init__(self, max_range_m: float, threads: int = 1) -> None:
         import pybullet as pb
 
         self._pb = pb
         self._max_range_m = max_range_m
+        self._threads = threads
         self._client = pb.connect(pb.DIRECT)
         self._bodies: list[int] = []
 
@@ -99,7 +105,7 @@ class PyBulletBackend:
         for lo in range(0, len(ends), _PYBULLET_MAX_RAYS):
             hi = min(lo + _PYBULLET_MAX_RAYS, len(ends))
             hits = pb.rayTestBatch(
-                starts[lo:hi], ends[lo:hi], numThreads=1, physicsClientId=self._client
+                starts[lo:hi], ends[lo:hi], numThreads=self._threads, physicsClientId=self._client
             )
             body = np.fromiter((h[0] for h in hits), dtype=np.int64, count=hi - lo)
             frac = np.fromiter((h[2] for h in hits), dtype=np.float64, count=hi - lo)
@@ -146,11 +152,14 @@ class LidarNoise:
 
 
 def make_backend(name: str, max_range_m: float, threads: int = 1) -> RaycastBackend:
-    """The ray-casting backend called ``name`` (``open3d`` or ``pybullet``)."""
+    """The ray-casting backend called ``name`` (``open3d`` or ``pybullet``); ``threads`` per
+    cast, 0 for every core."""
+    if threads < 0:
+        raise ConfigError(f"LiDAR threads must be ≥ 0 (0 = every core), got {threads}")
     if name == "open3d":
         return Open3DBackend(threads=threads)
     if name == "pybullet":
-        return PyBulletBackend(max_range_m=max_range_m)
+        return PyBulletBackend(max_range_m=max_range_m, threads=threads)
     raise ConfigError(f"unknown LiDAR backend {name!r}; known backends: {', '.join(BACKENDS)}")
 
 
@@ -161,6 +170,8 @@ class Lidar:
         profile: a ``LidarProfile`` or its name.
         backend: ``open3d`` or ``pybullet``.
         noise: optional corruption of the returns.
+        threads: ray-casting threads per scan; 1 (one core, what training's parallel
+            environments need) or 0 for every core.
     """
 
     def __init__(
@@ -168,10 +179,11 @@ class Lidar:
         profile: LidarProfile | str = "os1-64",
         backend: str = "open3d",
         noise: LidarNoise | None = None,
+        threads: int = 1,
     ) -> None:
         self.profile = get_profile(profile) if isinstance(profile, str) else profile
         self.backend_name = backend
-        self.backend = make_backend(backend, self.profile.max_range_m)
+        self.backend = make_backend(backend, self.profile.max_range_m, threads)
         self.noise = noise or LidarNoise()
         self.directions_body = self.profile.directions_body()
         self._directions_world = np.empty_like(self.directions_body)
