@@ -250,6 +250,12 @@ def markdown(result: dict[str, Any]) -> str:
         f"| env steps/s, stage 4, os1-64, PyBullet rays | {ep['steps_per_s']:.0f} ({ep['ms_per_step']:.1f} ms/step) | |",
         f"| thesis (Gazebo + ROS) | ≈ {env['thesis_gazebo_steps_per_s']:.0f} steps/s | |",
         "",
+        "One ray thread each is what a training environment gets (two run side by side, one a "
+        "core); every core each is what one flight (`evaluate`, `replay`) can use. Open3D's "
+        "share of the ratio is Embree's own cost a ray, which hardly changes with the query "
+        "(an occlusion-only cast is only ≈ 20 % cheaper); PyBullet's is what varies with the "
+        "scene: boxes are cheap for it, cylinders about 3× dearer (the field-obstacles rows).",
+        "",
         "### Where a step goes (Open3D backend)",
         "",
         f"- LiDAR scan (12,800 rays, Embree, plus the body→world rotation of the rays): "
@@ -289,7 +295,16 @@ def markdown(result: dict[str, Any]) -> str:
         lines += ["## Recorded data", ""]
         rows = data.get("rows") if isinstance(data, dict) else None
         if rows:
-            lines += [*rows, ""]
+            lines += [
+                *rows,
+                "",
+                "The scipy backend's cost is the k = 40 cKDTree query itself (the tree builds in "
+                "≈ 3 ms). `scripts/scipy_sor_study.py` times, on one core, what was tried to "
+                "shorten it — leaf sizes 8–64, balanced or sliding-midpoint trees, queries in the "
+                "tree's order (kept: a few %), a distance bound with an exact re-query of the "
+                "points it cuts off — and none brings it under 100 ms a scan on this machine.",
+                "",
+            ]
         else:
             lines += ["```json", json.dumps(data, indent=2), "```", ""]
     lines += [
@@ -324,7 +339,7 @@ THESIS_ONBOARD_DECISION_MS = 150.0
 def bench_replay(repeats: int = 200) -> dict[str, Any]:
     """Replay of the bundled mine flight (× real time, SOR masks cached and cold), and one
     decision — features + actor — on a 28,800-point scan, in the same run."""
-    from rmfcli.controllers import PotentialFieldController
+    from rmfcli.controllers import VORTEX_FIELD, PotentialFieldController, baseline_gains
     from rmfcli.dataset import bundled_bag
     from rmfcli.features import FeatureParams, pointcloud_features
     from rmfcli.filtering import SorParams, statistical_outlier_removal
@@ -338,7 +353,9 @@ def bench_replay(repeats: int = 200) -> dict[str, Any]:
         masks(i)  # fill (or read) the cache: the replay below is the warm case
     masks.save()
     settings = ReplaySettings(sor=sor)
-    r = run_replay(rec, PotentialFieldController(), settings, masks=masks)
+    r = run_replay(
+        rec, PotentialFieldController(gains=baseline_gains(VORTEX_FIELD)), settings, masks=masks
+    )
     out["replay"] = {
         k: r[k]
         for k in (
@@ -404,7 +421,7 @@ def _bench_actor(params: Any) -> tuple[Any, str]:
 def replay_markdown_rows(rp: dict[str, Any]) -> list[str]:
     r = rp["replay"]
     return [
-        f"| replay of the bundled mine flight, potential field, SOR masks cached | "
+        f"| replay of the bundled mine flight, vortex field, SOR masks cached | "
         f"×{r['speed_x_real_time']:.0f} real time ({r['time_s']:.1f} s flown in "
         f"{r['wall_s']:.2f} s); waypoints {r['waypoints_reached']}/{r['waypoints_total']}, "
         f"min clearance {r['min_clearance']:.2f} m, {r['collisions']} would-be collisions | ≥ ×20 |",

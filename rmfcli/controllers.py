@@ -1,8 +1,15 @@
 """Non-learned controllers on the policy's own observation.
 
 ``PotentialFieldController`` is the thesis' §6.5.1 idea made into a controller: attraction to
-the waypoint and repulsion from the N·K LiDAR distances of ``s_pc``. It is the yardstick every
-trained policy must beat, and an expert to learn from.
+the waypoint and repulsion from the N·K LiDAR distances of ``s_pc``. Two settings of it have
+names (``BASELINES``, ``--controller``):
+
+- ``potential-field``: the classic field (Khatib's attraction + repulsion, nothing else), the
+  yardstick every trained policy must beat. Like every such field it stalls in local minima,
+  where an obstacle straight ahead cancels the pull of the goal.
+- ``vortex-field``: the same field plus a tangential ("vortex") term that slides around an
+  obstacle between the RMF and the goal. It is the expert that training clones and queries
+  (``rmfcli.rl.factory``), so the gains' defaults are its gains.
 
 It reads only the (30,) obstacle-avoidance observation: [p_ref − p (3), −v (3), s_pc (N·K)].
 The bins' directions are in {b}; the RMF holds its yaw at 0, so {b} and {w} differ by the small
@@ -53,6 +60,22 @@ class PotentialFieldGains:
     body_radius_m: float = 0.25
     tangential: float = 0.5
     side_bias: float = 0.3
+
+
+CLASSIC_FIELD = "potential-field"
+VORTEX_FIELD = "vortex-field"
+
+
+def baseline_gains(name: str) -> PotentialFieldGains:
+    """The gains of the named baseline (``BASELINES``)."""
+    if name == CLASSIC_FIELD:
+        return PotentialFieldGains(tangential=0.0)
+    if name == VORTEX_FIELD:
+        return PotentialFieldGains()
+    raise ValueError(f"unknown baseline {name!r}; known: {', '.join(BASELINES)}")
+
+
+BASELINES: tuple[str, ...] = (CLASSIC_FIELD, VORTEX_FIELD)
 
 
 def attraction_velocity(

@@ -13,6 +13,7 @@ set, as in thesis §7.5; obstacle-avoidance policies and the baseline fly it on 
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -52,9 +53,9 @@ class ControllerSpec:
 
 
 def controller_spec(
-    policy_path: Path | None, potential_field: bool, tasks: Sequence[str] = ("oa",)
+    policy_path: Path | None, baseline: str | None, tasks: Sequence[str] = ("oa",)
 ) -> ControllerSpec:
-    """The controller of ``--policy FILE`` or ``--controller potential-field``.
+    """The controller of ``--policy FILE`` or ``--controller NAME`` (``controllers.BASELINES``).
 
     A policy's task comes from its metadata and must be one of ``tasks``: ``evaluate`` flies
     both (``TASKS``); replay and demo feed LiDAR features and take ``oa`` only.
@@ -63,12 +64,18 @@ def controller_spec(
         PolicyError: a missing or foreign policy file, a policy of a task not in ``tasks``.
         ConfigError: both or neither given.
     """
-    if (policy_path is None) == (not potential_field):
-        raise ConfigError("give exactly one of --policy FILE or --controller potential-field")
-    if policy_path is None:
-        from rmfcli.controllers import PotentialFieldController
+    from rmfcli.controllers import BASELINES, PotentialFieldController, baseline_gains
 
-        return ControllerSpec("potential-field", PotentialFieldController)
+    if (policy_path is None) == (baseline is None):
+        raise ConfigError(
+            f"give exactly one of --policy FILE or --controller {'|'.join(BASELINES)}"
+        )
+    if policy_path is None:
+        name = str(baseline)
+        if name not in BASELINES:
+            raise ConfigError(f"unknown controller {name!r}; known: {', '.join(BASELINES)}")
+        gains = baseline_gains(name)
+        return ControllerSpec(name, functools.partial(PotentialFieldController, gains=gains))
     from rmfcli.rl.policy_file import load_policy
 
     policy = load_policy(policy_path)

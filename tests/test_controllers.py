@@ -38,3 +38,39 @@ def test_potential_field_solves_stage_2_episodes() -> None:
     env.close()
     assert sum(r.success for r in results) >= 5
     assert not any(r.collision for r in results)
+
+
+def test_classic_field_stalls_where_the_vortex_field_slides_around() -> None:
+    from rmfcli.controllers import BASELINES, baseline_gains
+    from rmfcli.sim.world import Box, World
+
+    # A 4 m wide wall square across the straight line to the goal: the textbook local minimum.
+    wall = Box(center=(3.0, 0.0, 2.0), size=(0.4, 4.0, 4.0))
+    world = World(
+        name="wall",
+        obstacles=(wall,),
+        floor_size=(20.0, 20.0),
+        spawn=(0.0, 0.0, 1.5),
+        waypoints=((6.0, 0.0, 1.5),),
+    )
+    outcomes = {}
+    for name in BASELINES:
+        env = RmfEnv(world=world, spawn_jitter_m=0.0, episode_s=40.0)
+        result = fly_episode(env, PotentialFieldController(gains=baseline_gains(name)), seed=0)
+        env.close()
+        assert not result.collision
+        outcomes[name] = result.success
+    assert outcomes == {"potential-field": False, "vortex-field": True}
+
+
+def test_cli_lists_every_baseline() -> None:
+    from click.testing import CliRunner
+
+    from rmfcli.cli import cli
+    from rmfcli.controllers import BASELINES
+
+    for command in ("evaluate", "replay"):
+        res = CliRunner().invoke(cli, [command, "--controller", "no-such-field"])
+        assert res.exit_code == 2
+        for name in BASELINES:
+            assert name in res.output

@@ -30,9 +30,10 @@ POLICY = click.option(
 )
 CONTROLLER = click.option(
     "--controller",
-    type=click.Choice(["potential-field"]),
+    type=click.Choice(["potential-field", "vortex-field"]),
     default=None,
-    help="Fly the non-learned baseline instead of a policy.",
+    help="Fly a non-learned baseline instead of a policy: the classic potential field, or "
+    "the field with a vortex term around obstacles (training's expert).",
 )
 RECORD = click.option(
     "--record",
@@ -196,7 +197,7 @@ def evaluate(
     from rmfcli.sim.world_file import bundled_worlds, load_world
 
     noise = parse_lidar_noise(lidar_noise)
-    spec = controller_spec(policy_path, controller == "potential-field", tasks=TASKS)
+    spec = controller_spec(policy_path, controller, tasks=TASKS)
     names: list[str] = []
     for name in world_names:
         names += bundled_worlds() if name == "all" else [name]
@@ -384,7 +385,7 @@ def replay(
         sor = SorParams(k=sor_k, std_ratio=sor_n, semantics=sor_semantics)
     from rmfcli.evaluate import controller_spec
 
-    spec = controller_spec(policy_path, controller == "potential-field")
+    spec = controller_spec(policy_path, controller)
     overrides: dict[str, Any] = {}
     if sectors is not None:
         overrides["sectors"] = sectors
@@ -399,9 +400,9 @@ def replay(
     if hasattr(controller_obj, "check_compatible"):
         controller_obj.check_compatible("oa", features, source="this replay")
     elif overrides:
-        from rmfcli.controllers import PotentialFieldController
+        from rmfcli.controllers import PotentialFieldController, baseline_gains
 
-        controller_obj = PotentialFieldController(features)
+        controller_obj = PotentialFieldController(features, baseline_gains(spec.name))
     result = replay_to_outputs(
         bag,
         controller_obj,

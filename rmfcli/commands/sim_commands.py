@@ -42,9 +42,10 @@ def demo(policy_path: Path | None, record_path: Path) -> None:
             "baseline",
             err=True,
         )
+    fallback = policy_path is None and not DEFAULT_POLICY.is_file()
     spec = controller_spec(
-        policy_path or (DEFAULT_POLICY if DEFAULT_POLICY.is_file() else None),
-        policy_path is None and not DEFAULT_POLICY.is_file(),
+        policy_path or (None if fallback else DEFAULT_POLICY),
+        "potential-field" if fallback else None,
     )
     click.echo(
         "replaying the bundled mine flight (the first run filters every scan: about a minute)",
