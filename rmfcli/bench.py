@@ -35,26 +35,33 @@ def _median_time_s(fn: Callable[[], Any], repeats: int, warmup: int = 2) -> floa
 
 
 def _raycast_scene(world: Any, poses: list[Any], repeats: int, threads: int) -> dict[str, Any]:
+    """Both backends on one scene, timed in alternation — Open3D, PyBullet, Open3D, … — so that
+    the machine's load swings hit both alike and their ratio stays meaningful."""
     from rmfcli.sim.lidar import Lidar
 
-    out: dict[str, Any] = {"rays_per_scan": 0, "threads": threads, "backends": {}}
-    for backend in ("open3d", "pybullet"):
-        lidar = Lidar("os1-64", backend, threads=threads)
+    lidars = {b: Lidar("os1-64", b, threads=threads) for b in ("open3d", "pybullet")}
+    for lidar in lidars.values():
         lidar.set_world(world)
-        out["rays_per_scan"] = lidar.profile.rays
-        directions = lidar.directions_body  # the rays of an unrotated sensor, {w} = {b}
-
-        def scan_all(lidar: Lidar = lidar, directions: np.ndarray = directions) -> None:
+    directions = lidars["open3d"].directions_body  # an unrotated sensor's rays, {w} = {b}
+    times: dict[str, list[float]] = {b: [] for b in lidars}
+    for i in range(repeats + 1):
+        for name, lidar in lidars.items():
+            t0 = time.perf_counter()
             for p in poses:
                 lidar.backend.cast(p, directions)
-
-        t = _median_time_s(
-            scan_all, repeats if backend == "open3d" else max(3, repeats // 4)
-        ) / len(poses)
-        out["backends"][backend] = {"ms_per_scan": 1e3 * t, "rays_per_s": lidar.profile.rays / t}
+            if i > 0:  # the first round warms both up
+                times[name].append((time.perf_counter() - t0) / len(poses))
+    rays = lidars["open3d"].profile.rays
+    out: dict[str, Any] = {"rays_per_scan": rays, "threads": threads, "backends": {}}
+    for name, lidar in lidars.items():
+        t = statistics.median(times[name])
+        out["backends"][name] = {"ms_per_scan": 1e3 * t, "rays_per_s": rays / t}
         lidar.close()
     o3d, pyb = out["backends"]["open3d"], out["backends"]["pybullet"]
     out["open3d_over_pybullet"] = o3d["rays_per_s"] / pyb["rays_per_s"]
+    # The same ratio round by round: its spread says how far the machine's noise moves it.
+    ratios = sorted(p / o for o, p in zip(times["open3d"], times["pybullet"], strict=True))
+    out["ratio_quartiles"] = [ratios[len(ratios) // 4], ratios[(3 * len(ratios)) // 4]]
     return out
 
 
@@ -209,6 +216,11 @@ def run_all(quick: bool = False) -> dict[str, Any]:
     return result
 
 
+def _quartiles(scene: dict[str, Any]) -> str:
+    q = scene.get("ratio_quartiles")
+    return f" (rounds: ×{q[0]:.1f}–{q[1]:.1f})" if q else ""
+
+
 def _raycast_rows(rc: dict[str, Any]) -> list[str]:
     rows = []
     for label, scenes in (
@@ -221,7 +233,7 @@ def _raycast_rows(rc: dict[str, Any]) -> list[str]:
                 f"| ray casting, {name}, {label}: Open3D (Embree) {o3d['ms_per_scan']:.2f} "
                 f"ms/scan ({o3d['rays_per_s'] / 1e6:.1f} M rays/s), PyBullet `rayTestBatch` "
                 f"{pyb['ms_per_scan']:.1f} ms/scan ({pyb['rays_per_s'] / 1e6:.2f} M rays/s) | "
-                f"×{sc['open3d_over_pybullet']:.1f} | ≥ ×20 |"
+                f"×{sc['open3d_over_pybullet']:.1f}{_quartiles(sc)} | ≥ ×20 |"
             )
     return rows
 

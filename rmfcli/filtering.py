@@ -129,7 +129,9 @@ def mean_neighbour_distances(
 
     workers = SCIPY_WORKERS if workers is None else workers
     pts = np.asarray(points, dtype=np.float64)
-    tree = cKDTree(pts, balanced_tree=False, compact_nodes=False)
+    # Leaves of 32 and the sliding-midpoint tree were the fastest k = 40 queries measured
+    # (scripts/scipy_sor_study.py); the result is exact whatever the tree.
+    tree = cKDTree(pts, leafsize=32, balanced_tree=False, compact_nodes=False)
     # Querying in the tree's own order keeps consecutive queries in the same leaves (cache).
     order = tree.indices
     dist_sorted, _ = tree.query(pts[order], k=params.neighbourhood, workers=workers)
