@@ -3,7 +3,8 @@ reference path, the waypoints and the flown trajectories of one or more `rmfcli 
 reports (docs/results.md, README).
 
     .venv/bin/python scripts/replay_figure.py results/replay-oa.json results/replay-oa-nosor.json \
-        --labels "oa.pt, SOR" "oa.pt, no SOR" --out docs/img/replay-mine.png
+        results/replay-pf.json --labels "oa.pt, SOR" "oa.pt, no SOR" \
+        "potential field (classic), SOR" --out docs/img/replay-mine.png
 """
 
 from __future__ import annotations
@@ -64,11 +65,14 @@ def main() -> None:
     ax.scatter(
         waypoints[:, 0], waypoints[:, 1], color="tab:green", s=18, zorder=3, label="waypoints"
     )
-    for report, label in zip(reports, labels, strict=True):
+    # Green is the reference's; the flights take the other colours of the cycle.
+    colours = ["tab:blue", "tab:orange", "tab:red", "tab:purple", "tab:brown", "tab:pink"]
+    for i, (report, label) in enumerate(zip(reports, labels, strict=True)):
         traj = np.asarray(report["trajectory"])
         ax.plot(
             traj[:, 0],
             traj[:, 1],
+            color=colours[i % len(colours)],
             lw=1.6,
             label=(
                 f"{label}: {report['waypoints_reached']}/{report['waypoints_total']} wp, "
