@@ -172,7 +172,9 @@ def test_episodes_differ_by_jitter(tmp_path: Path) -> None:
 
     # A short open hop: two episodes, each with its own jittered start.
     world = World(name="hop", spawn=(0.0, 0.0, 1.5), waypoints=((1.5, 0.0, 1.5),))
-    report = evaluate([world], controller_spec(None, "potential-field"), episodes=2, seed=3, spawn_jitter_m=0.2)
+    report = evaluate(
+        [world], controller_spec(None, "potential-field"), episodes=2, seed=3, spawn_jitter_m=0.2
+    )
     runs = report["worlds"]["hop"]["runs"]
     assert [r["seed"] for r in runs] == [3, 4]
     assert runs[0]["path_length_m"] != runs[1]["path_length_m"]
