@@ -10,27 +10,20 @@ from __future__ import annotations
 
 import functools
 import os
-import statistics
-import time
 from collections.abc import Callable
 from typing import Any
 
 import numpy as np
 from scipy.spatial import cKDTree
 
+from rmfcli.bench import _median_time_s
 from rmfcli.bench_data import _scans
 
 K = 40
 
 
 def _ms(fn: Callable[[], Any], repeats: int = 5) -> float:
-    fn()
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-    return 1e3 * statistics.median(times)
+    return 1e3 * _median_time_s(fn, repeats, warmup=1)
 
 
 def _bounded(tree: Any, q: np.ndarray, bound: float) -> None:
