@@ -56,11 +56,17 @@ def make_vec_env(env_cfg: EnvConfig, num_envs: int, seed: int) -> Any:
 
 
 def make_expert(cfg: TrainConfig, env_cfg: EnvConfig) -> Any:
-    """The non-learned expert on this controller's observation."""
-    from rmfcli.controllers import GoalSeekingController, PotentialFieldController
+    """The non-learned expert on this controller's observation: the vortex field for obstacle
+    avoidance (the classic field would teach the policy to stall at its local minima)."""
+    from rmfcli.controllers import (
+        VORTEX_FIELD,
+        GoalSeekingController,
+        PotentialFieldController,
+        baseline_gains,
+    )
 
     if cfg.controller == "oa":
-        return PotentialFieldController(env_cfg.features)
+        return PotentialFieldController(env_cfg.features, baseline_gains(VORTEX_FIELD))
     return GoalSeekingController()
 
 
