@@ -366,16 +366,7 @@ def replay(
 
     from rmfcli.errors import ConfigError
 
-    if policy_path is None and controller is None:
-        if DEFAULT_POLICY.is_file():
-            policy_path = DEFAULT_POLICY
-        else:
-            click.echo(
-                f"rmfcli: note: {DEFAULT_POLICY} does not exist yet; flying the potential-field "
-                "baseline",
-                err=True,
-            )
-            controller = "potential-field"
+    policy_path, controller = default_controller(policy_path, controller)
     if record_path is not None and record_path.suffix != ".rrd":
         raise ConfigError(f"--record {record_path}: a rerun recording ends in .rrd")
     sor = None
@@ -489,6 +480,22 @@ def replay_to_outputs(
     masks.save()
     _write_json(json_path, result)
     return result
+
+
+def default_controller(
+    policy_path: Path | None, controller: str | None
+) -> tuple[Path | None, str | None]:
+    """What flies when neither ``--policy`` nor ``--controller`` is given: policies/oa.pt, or
+    the classic potential field, with a note, while that file does not exist."""
+    if policy_path is not None or controller is not None:
+        return policy_path, controller
+    if DEFAULT_POLICY.is_file():
+        return DEFAULT_POLICY, None
+    click.echo(
+        f"rmfcli: note: {DEFAULT_POLICY} does not exist yet; flying the potential-field baseline",
+        err=True,
+    )
+    return None, "potential-field"
 
 
 def _print_replay(r: dict[str, Any]) -> None:

@@ -32,21 +32,11 @@ def demo(policy_path: Path | None, record_path: Path) -> None:
     The same as `rmfcli replay --record demo.rrd`: the RMF flies its own dynamics against the
     recorded LiDAR scans, SOR-filtered (k 40, n 0.01), along the recorded planner path.
     """
-    from rmfcli.commands.fly_commands import DEFAULT_POLICY, _print_replay, replay_to_outputs
+    from rmfcli.commands.fly_commands import _print_replay, default_controller, replay_to_outputs
     from rmfcli.evaluate import controller_spec
     from rmfcli.filtering import SorParams
 
-    if policy_path is None and not DEFAULT_POLICY.is_file():
-        click.echo(
-            f"rmfcli: note: {DEFAULT_POLICY} does not exist yet; flying the potential-field "
-            "baseline",
-            err=True,
-        )
-    fallback = policy_path is None and not DEFAULT_POLICY.is_file()
-    spec = controller_spec(
-        policy_path or (None if fallback else DEFAULT_POLICY),
-        "potential-field" if fallback else None,
-    )
+    spec = controller_spec(*default_controller(policy_path, None))
     click.echo(
         "replaying the bundled mine flight (the first run filters every scan: about a minute)",
         err=True,
