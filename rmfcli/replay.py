@@ -408,7 +408,7 @@ class ReplayEnv:
         settings: ReplaySettings | None = None,
         masks: SorMasks | None = None,
     ) -> None:
-        from rmfcli.rewards import oa_reward
+        from rmfcli.rewards import oa_reward, with_stacks
         from rmfcli.sim.physics import PhysicsWorld
         from rmfcli.sim.stages import STAGES
         from rmfcli.sim.vehicle import AccelerationController, VehicleParams
@@ -428,7 +428,7 @@ class ReplayEnv:
         self.decision_dt_s = 1.0 / self.settings.decision_hz
         self._substeps = self.settings.physics_hz // self.settings.decision_hz
         self._reward = oa_reward
-        self.reward_params = STAGES[4].reward
+        self.reward_params = with_stacks(STAGES[4].reward, self.settings.features.stacks)
         self.vehicle = VehicleParams()
         self._physics = PhysicsWorld(self.vehicle, physics_hz=self.settings.physics_hz)
         # No obstacle bodies and no floor: the recorded points are the only obstacles.

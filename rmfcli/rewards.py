@@ -8,7 +8,7 @@ thesis' by default (Eq. 7.1, 7.2, Tables 7.2, 7.5); a training preset may rescal
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from typing import Any
 
 import numpy as np
@@ -93,15 +93,32 @@ def quadratic_reward(
     return -float(s @ (np.asarray(q_diag) * s)) - action_cost(action, r_diag)
 
 
+def with_stacks(params: RewardParams, stacks: int) -> RewardParams:
+    """``params`` with one σ_k per stack of a ``stacks``-stack feature layout.
+
+    The thesis gives σ for its three stacks; for another count the profile (top band first) is
+    resampled linearly over the elevation range, so K = 3 keeps it exactly.
+    """
+    sigma = params.sigma_stack
+    if len(sigma) == stacks:
+        return params
+    profile = np.interp(
+        np.linspace(0.0, 1.0, stacks), np.linspace(0.0, 1.0, len(sigma)), np.asarray(sigma)
+    )
+    return replace(params, sigma_stack=tuple(float(x) for x in profile))
+
+
 def obstacle_reward(distances_m: FloatArray, sigma_stack: tuple[float, ...]) -> float:
     """r_obst = −Σ_i 1/(σ_k √(2π)) exp(−d_i² / (2σ_k²)) (Eq. 6.9).
 
     Args:
         distances_m: (N·K,) ``s_pc``, sector-major, so d_i belongs to stack i mod K.
-        sigma_stack: (K,) σ per stack, metres.
+        sigma_stack: (K,) σ per stack, metres (``with_stacks`` fits a profile to K).
     """
     d = np.asarray(distances_m, dtype=np.float64)
     k = len(sigma_stack)
+    if len(d) % k:
+        raise ValueError(f"{len(d)} distances do not split into stacks of {k} (one σ per stack)")
     sigma = np.tile(np.asarray(sigma_stack, dtype=np.float64), len(d) // k)
     return -float(np.sum(np.exp(-(d**2) / (2.0 * sigma**2)) / (sigma * math.sqrt(2.0 * math.pi))))
 

@@ -94,3 +94,16 @@ def test_bad_arguments_raise_one_line_errors() -> None:
         gym.make("rmfcli/Tracking-v0", session=3)
     with pytest.raises(RmfError, match="straight"):
         gym.make("rmfcli/ObstacleAvoidance-v0", world="no-such-world")
+
+
+def test_a_two_stack_layout_steps_with_one_sigma_per_stack() -> None:
+    from rmfcli.features import FeatureParams
+    from rmfcli.sim.env import RmfEnv
+
+    env = RmfEnv(stage=2, features=FeatureParams(stacks=2))
+    obs, _ = env.reset(seed=0)
+    assert obs.shape == (6 + 16,)
+    assert len(env.reward_params.sigma_stack) == 2
+    _, reward, *_ = env.step(np.zeros(3, dtype=np.float32))
+    assert np.isfinite(reward)
+    env.close()

@@ -14,6 +14,7 @@ from rmfcli.rewards import (
     quadratic_reward,
     tracking_reward,
     tracking_term,
+    with_stacks,
 )
 
 A = np.array([1.0, -1.0, 0.5])
@@ -43,6 +44,22 @@ def test_obstacle_reward_eq_6_9_uses_the_sigma_of_each_stack() -> None:
     )
     assert obstacle_reward(d, sig) == pytest.approx(expected)
     assert obstacle_reward(FAR, sig) == pytest.approx(0.0, abs=1e-12)
+
+
+def test_sigma_profile_fits_any_stack_count() -> None:
+    params = RewardParams(sigma_stack=(0.15, 0.20, 0.15))
+    assert with_stacks(params, 3) is params
+    assert with_stacks(params, 5).sigma_stack == pytest.approx((0.15, 0.175, 0.20, 0.175, 0.15))
+    assert with_stacks(params, 1).sigma_stack == pytest.approx((0.15,))
+    # 8 sectors × 2 stacks: every distance gets its stack's σ, none is left over.
+    two = with_stacks(params, 2)
+    d = np.full(16, 20.0)
+    d[3] = 0.3  # sector 1, stack 1
+    s = two.sigma_stack[1]
+    expected = -math.exp(-(0.3**2) / (2 * s**2)) / (s * math.sqrt(2 * math.pi))
+    assert obstacle_reward(d, two.sigma_stack) == pytest.approx(expected, rel=1e-6)
+    with pytest.raises(ValueError, match="stacks of 3"):
+        obstacle_reward(d, params.sigma_stack)
 
 
 def test_oa_reward_branches_eq_6_10() -> None:

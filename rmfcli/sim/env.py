@@ -22,7 +22,7 @@ import numpy.typing as npt
 
 from rmfcli.errors import ConfigError
 from rmfcli.features import FeatureParams, RangeImageFeatures, odometry_features, tracking_error
-from rmfcli.rewards import RewardParams, goal_reached, oa_reward, tracking_reward
+from rmfcli.rewards import RewardParams, goal_reached, oa_reward, tracking_reward, with_stacks
 from rmfcli.sim.lidar import BACKENDS, Lidar, LidarNoise
 from rmfcli.sim.lidar_profiles import get_profile
 from rmfcli.sim.physics import PhysicsWorld
@@ -176,7 +176,7 @@ class RmfEnv(gym.Env[npt.NDArray[np.float32], npt.NDArray[np.float32]]):
         else:
             stage_reward = get_session(2 if world_obj is not None else cfg.stage)[1]
             self._delta_max_m = TRACKING_DELTA_MAX_M
-        self.reward_params = cfg.reward or stage_reward
+        self.reward_params = with_stacks(cfg.reward or stage_reward, cfg.features.stacks)
 
         self.vehicle = VehicleParams()
         self._physics = PhysicsWorld(self.vehicle, physics_hz=cfg.physics_hz)
