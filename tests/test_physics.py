@@ -111,3 +111,24 @@ def test_a_slower_decision_rate_holds_the_action_for_whole_lidar_periods() -> No
     assert len(infos) == 5 and infos[0]["time_s"] == pytest.approx(0.2)
     assert infos[-1]["velocity"][0] == pytest.approx(1.0, abs=0.15)
     env.close()
+
+
+def test_reshuffles_reuse_collision_shapes() -> None:
+    # PyBullet never frees a used shape: a client that made new ones per re-shuffle grew
+    # by ~17 shapes an epoch. Shapes are made once per geometry and bodies replaced.
+    from rmfcli.sim.physics import PhysicsWorld
+    from rmfcli.sim.stages import STAGES, random_layout
+
+    world = PhysicsWorld(VehicleParams())
+    rng = np.random.default_rng(0)
+    world.set_world(random_layout(STAGES[4], rng))
+    shapes, bodies = world._static.shape_count, len(world._static.body_ids)
+    for _ in range(30):
+        world.set_world(random_layout(STAGES[4], rng))
+    assert world._static.shape_count == shapes
+    assert len(world._static.body_ids) == bodies
+    probe = world._pb.createCollisionShape(
+        world._pb.GEOM_SPHERE, radius=0.1, physicsClientId=world.client
+    )
+    assert probe <= shapes + 2  # the RMF's own shape, then the probe
+    world.close()

@@ -81,18 +81,16 @@ class PyBulletBackend:
     def __init__(self, max_range_m: float, threads: int = 1) -> None:
         import pybullet as pb
 
+        from rmfcli.sim.physics import StaticBodies
+
         self._pb = pb
         self._max_range_m = max_range_m
         self._threads = threads
         self._client = pb.connect(pb.DIRECT)
-        self._bodies: list[int] = []
+        self._static = StaticBodies(pb, self._client)
 
     def set_world(self, world: World) -> None:
-        from rmfcli.sim.physics import create_static_bodies
-
-        for body in self._bodies:
-            self._pb.removeBody(body, physicsClientId=self._client)
-        self._bodies = create_static_bodies(self._pb, self._client, world)
+        self._static.replace(world)
 
     def cast(
         self, origin_world: FloatArray, directions_world: FloatArray

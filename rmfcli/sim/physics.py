@@ -20,42 +20,73 @@ from rmfcli.sim.world import Box, Cylinder, Obstacle, Pyramid, World
 FloatArray = npt.NDArray[np.float64]
 
 
-def create_static_bodies(pb: Any, client: int, world: World) -> list[int]:
-    """Create one static PyBullet body per obstacle of ``world`` and its floor; their ids."""
-    obstacles: list[Obstacle] = list(world.obstacles)
-    if world.floor_size is not None:
-        obstacles.append(floor_box(world.floor_size))
-    return [_create_static(pb, client, o) for o in obstacles]
+class StaticBodies:
+    """The static bodies of one world — each obstacle and the floor — in one PyBullet client.
 
+    ``replace`` swaps in another world's bodies. Collision shapes are made once per geometry
+    and reused: PyBullet never frees a shape that a body has used, so making new ones at every
+    re-shuffle (every epoch, every seeded reset) would grow the client without bound. A shape
+    is therefore built in the obstacle's own frame and placed by the body's pose.
+    """
 
-def _create_static(pb: Any, cid: int, obstacle: Obstacle) -> int:
-    orientation = [0.0, 0.0, 0.0, 1.0]
-    if isinstance(obstacle, Box):
-        shape = pb.createCollisionShape(
-            pb.GEOM_BOX, halfExtents=[0.5 * s for s in obstacle.size], physicsClientId=cid
-        )
-        position = list(obstacle.center)
-        orientation = list(pb.getQuaternionFromEuler([0, 0, math.radians(obstacle.yaw_deg)]))
-    elif isinstance(obstacle, Cylinder):
-        shape = pb.createCollisionShape(
-            pb.GEOM_CYLINDER, radius=obstacle.radius, height=obstacle.height, physicsClientId=cid
-        )
-        position = list(obstacle.center)
-    elif isinstance(obstacle, Pyramid):
-        verts = pyramid_vertices(obstacle)
-        shape = pb.createCollisionShape(pb.GEOM_MESH, vertices=verts.tolist(), physicsClientId=cid)
-        position = [0.0, 0.0, 0.0]
-    else:  # pragma: no cover - the World type admits nothing else
-        raise TypeError(f"unknown obstacle {obstacle!r}")
-    return int(
-        pb.createMultiBody(
+    def __init__(self, pb: Any, client: int) -> None:
+        self._pb = pb
+        self._client = client
+        self.body_ids: list[int] = []
+        self._shapes: dict[tuple[Any, ...], int] = {}
+
+    def replace(self, world: World) -> None:
+        pb, cid = self._pb, self._client
+        for body in self.body_ids:
+            pb.removeBody(body, physicsClientId=cid)
+        obstacles: list[Obstacle] = list(world.obstacles)
+        if world.floor_size is not None:
+            obstacles.append(floor_box(world.floor_size))
+        self.body_ids = [self._create(o) for o in obstacles]
+
+    @property
+    def shape_count(self) -> int:
+        """Collision shapes made so far (one per distinct geometry)."""
+        return len(self._shapes)
+
+    def _shape(self, obstacle: Obstacle) -> int:
+        pb, cid = self._pb, self._client
+        if isinstance(obstacle, Box):
+            key: tuple[Any, ...] = ("box", *obstacle.size)
+        elif isinstance(obstacle, Cylinder):
+            key = ("cylinder", obstacle.radius, obstacle.height)
+        else:
+            key = ("pyramid", obstacle.base, obstacle.height)
+        if key not in self._shapes:
+            if isinstance(obstacle, Box):
+                shape = pb.createCollisionShape(
+                    pb.GEOM_BOX, halfExtents=[0.5 * s for s in obstacle.size], physicsClientId=cid
+                )
+            elif isinstance(obstacle, Cylinder):
+                shape = pb.createCollisionShape(
+                    pb.GEOM_CYLINDER,
+                    radius=obstacle.radius,
+                    height=obstacle.height,
+                    physicsClientId=cid,
+                )
+            else:  # the base centre at the origin, unrotated
+                local = Pyramid((0.0, 0.0, 0.0), obstacle.base, obstacle.height)
+                verts = pyramid_vertices(local).tolist()
+                shape = pb.createCollisionShape(pb.GEOM_MESH, vertices=verts, physicsClientId=cid)
+            self._shapes[key] = int(shape)
+        return self._shapes[key]
+
+    def _create(self, obstacle: Obstacle) -> int:
+        pb = self._pb
+        yaw = math.radians(getattr(obstacle, "yaw_deg", 0.0))
+        body = pb.createMultiBody(
             baseMass=0.0,
-            baseCollisionShapeIndex=shape,
-            basePosition=position,
-            baseOrientation=orientation,
-            physicsClientId=cid,
+            baseCollisionShapeIndex=self._shape(obstacle),
+            basePosition=list(obstacle.center),
+            baseOrientation=list(pb.getQuaternionFromEuler([0.0, 0.0, yaw])),
+            physicsClientId=self._client,
         )
-    )
+        return int(body)
 
 
 @dataclass
@@ -86,7 +117,7 @@ class PhysicsWorld:
         self.client = pb.connect(pb.DIRECT)
         pb.setGravity(0.0, 0.0, -GRAVITY_MPS2, physicsClientId=self.client)
         pb.setTimeStep(self.dt_s, physicsClientId=self.client)
-        self.obstacle_ids: list[int] = []
+        self._static = StaticBodies(self._pb, self.client)
         self.world: World | None = None
         half = [0.5 * s for s in vehicle.collision_size_m]
         shape = pb.createCollisionShape(pb.GEOM_BOX, halfExtents=half, physicsClientId=self.client)
@@ -114,10 +145,7 @@ class PhysicsWorld:
     # ----------------------------------------------------------------------------- obstacles
     def set_world(self, world: World) -> None:
         """Replace every obstacle body by those of ``world`` (the floor included)."""
-        pb, cid = self._pb, self.client
-        for body in self.obstacle_ids:
-            pb.removeBody(body, physicsClientId=cid)
-        self.obstacle_ids = create_static_bodies(pb, cid, world)
+        self._static.replace(world)
         self.world = world
 
     # ----------------------------------------------------------------------------- the RMF
