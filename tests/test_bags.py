@@ -143,3 +143,30 @@ def test_sensor_frame_is_body_without_tf(tmp_path: Path) -> None:
         assert sp.body_frame == "lidar" and sp.source == "/odom"
         np.testing.assert_allclose(sp.T_body_sensor, np.eye(4))
         np.testing.assert_allclose(sp.positions[0], fx.base_pose(0.25)[0], atol=1e-9)
+
+
+def test_odometry_on_a_static_chain_with_no_stamps(tmp_path: Path) -> None:
+    """Static tf only (foot → base → lidar) and odometry of ``base``: the mounting comes from
+    the static chain even when no stamp is asked for (``inspect`` asks with none)."""
+    from dataclasses import replace
+
+    from click.testing import CliRunner
+
+    from rmfcli.bags._rosbags import write_ros1_bag
+    from rmfcli.cli import cli
+
+    msgs = [m for m in fx.flight_messages(False) if m[0] != "/tf"]
+    topic, msgtype, ns, mount = next(m for m in msgs if m[0] == "/tf_static")
+    ts = mount.transforms[0]
+    foot = replace(ts, header=replace(ts.header, frame_id="foot"), child_frame_id="base")
+    msgs.append((topic, msgtype, ns + 1, replace(mount, transforms=[foot])))
+    msgs.sort(key=lambda m: m[2])
+    write_ros1_bag(tmp_path / "s.bag", iter(msgs), latched=("/tf_static",))
+    with open_bag(tmp_path / "s.bag") as bag:
+        none = bag.sensor_poses("lidar", [])
+        assert none.body_frame == "base" and len(none.positions) == 0
+        sp = bag.sensor_poses("lidar", [fx.T0 + 250_000_000])
+        assert sp.body_frame == "base" and sp.source == "/odom"
+        np.testing.assert_allclose(sp.T_body_sensor[:3, 3], fx.MOUNT_XYZ, atol=1e-9)
+    res = CliRunner().invoke(cli, ["inspect", str(tmp_path / "s.bag")])
+    assert res.exit_code == 0, res.output

@@ -323,11 +323,12 @@ class Bag:
         tree = self.tf_tree()
         sensor = sensor_frame.lstrip("/")
         body = tree.static_root(sensor) if sensor in tree.frames else sensor
-        T_body_sensor = (
-            tree.lookup(body, sensor, stamps[:1] if len(stamps) else [0])[0][0]
-            if body != sensor
-            else np.eye(4)
-        )
+
+        def mounting(frame: str) -> np.ndarray:
+            # T_frame_sensor over a static chain: the same at any stamp (and there may be none).
+            return tree.lookup(frame, sensor, [0])[0][0] if frame != sensor else np.eye(4)
+
+        T_body_sensor = mounting(body)
         nan = np.full((len(stamps), 3), np.nan), np.full((len(stamps), 4), np.nan)
         tf_topics = self.topics_of_type(TFMESSAGE)
         use_tf = False
@@ -383,11 +384,7 @@ class Bag:
             )
         ):
             body = child
-            T_body_sensor = (
-                tree.lookup(body, sensor, stamps[:1])[0][0] if body != sensor else np.eye(4)
-            )
-        elif child == sensor:
-            body, T_body_sensor = sensor, np.eye(4)
+            T_body_sensor = mounting(body)
         pos, quat, valid = interpolate_poses(
             track.stamps_ns,
             track.positions,
