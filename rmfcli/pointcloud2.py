@@ -163,7 +163,8 @@ def decode(
     off = {f.name: f for f in layout.fields}
     fx, fy, fz = off["x"], off["y"], off["z"]
     if (
-        fx.datatype == fy.datatype == fz.datatype == FLOAT32
+        total > 0  # numpy refuses a strided view into an empty buffer at a non-zero offset
+        and fx.datatype == fy.datatype == fz.datatype == FLOAT32
         and fy.offset == fx.offset + 4
         and fz.offset == fx.offset + 8
         and not layout.is_bigendian
@@ -255,7 +256,7 @@ def encode(
     for name, arr in [("x", pts[:, 0]), ("y", pts[:, 1]), ("z", pts[:, 2])] + [
         (n, np.asarray(extra[n])) for n in names
     ]:
-        base = np.dtype(np.float32) if name in "xyz" else np.asarray(arr).dtype
+        base = np.dtype(np.float32) if name in ("x", "y", "z") else np.asarray(arr).dtype
         kind = base.str[1:]
         if kind not in _DATATYPE_OF_KIND:
             raise ValueError(f"field {name!r}: dtype {base} has no PointField datatype")

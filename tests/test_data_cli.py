@@ -286,3 +286,8 @@ def test_existing_output_folder_is_refused(tmp_path: Path) -> None:
     shutil.copytree(src, tmp_path / "exists")
     code, _, err = run("filter", str(src), "-o", str(tmp_path / "exists"))
     assert code == 2 and "existing folder" in err
+    # A folder output (ROS 2 in, ROS 2 out) over an existing file: refused before any work.
+    (tmp_path / "afile").write_text("keep me")
+    code, _, err = run("filter", str(src), "-o", str(tmp_path / "afile"))
+    assert code == 2 and "exists and is not a folder" in err
+    assert (tmp_path / "afile").read_text() == "keep me"

@@ -107,3 +107,26 @@ def test_empty_cloud() -> None:
     layout, data = encode(np.empty((0, 3), np.float32))
     dec = decode(layout, data)
     assert dec.points.shape == (0, 3) and dec.total == 0
+    # x not at offset 0 (a leading intensity field): the strided fast path must not run.
+    shifted = CloudLayout(
+        fields=(
+            PointField("intensity", 0, FLOAT32),
+            PointField("x", 4, FLOAT32),
+            PointField("y", 8, FLOAT32),
+            PointField("z", 12, FLOAT32),
+        ),
+        point_step=16,
+        width=0,
+        height=1,
+        row_step=0,
+        is_bigendian=False,
+    )
+    assert decode(shifted, b"").points.shape == (0, 3)
+
+
+def test_extra_fields_named_like_parts_of_xyz_keep_their_dtype() -> None:
+    pts = np.ones((3, 3), np.float32)
+    layout, data = encode(pts, {"xy": np.arange(3, dtype=np.uint16)}, order=("xy",))
+    xy = next(f for f in layout.fields if f.name == "xy")
+    assert xy.datatype == UINT16
+    np.testing.assert_array_equal(decode(layout, data, keep_fields=True).fields["xy"], [0, 1, 2])

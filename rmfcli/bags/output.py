@@ -23,8 +23,10 @@ def atomic_path(target: Path, *, directory: bool = False) -> Iterator[Path]:
     parent = target.parent if str(target.parent) else Path(".")
     if not parent.is_dir():
         raise BagError(f"{target}: folder {parent} does not exist")
-    if target.is_dir() and (directory or target.exists()):
+    if target.is_dir():
         raise BagError(f"{target} is an existing folder; remove it or choose another output")
+    if directory and target.exists():
+        raise BagError(f"{target} exists and is not a folder; remove it or choose another output")
     holder = Path(tempfile.mkdtemp(prefix=f".{target.name}.", suffix=".part", dir=parent))
     tmp = holder / target.name
     try:
