@@ -11,6 +11,7 @@ from __future__ import annotations
 import functools
 import sys
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any, TypeVar
 
 import click
@@ -64,6 +65,24 @@ class OneLineErrors(click.Group):
             fail(err.format_message(), code=err.exit_code)
         except click.Abort:
             fail("aborted", code=1)
+
+
+def output_file(*suffixes: str) -> Callable[[click.Context, click.Parameter, Any], Any]:
+    """A click callback for an output file option: checked before any work is done — the
+    suffix (when ``suffixes`` are given) and that the folder it goes into exists — so that a
+    long run never ends by failing to write its result."""
+
+    def check(ctx: click.Context, param: click.Parameter, value: Any) -> Any:
+        if value is None:
+            return None
+        path = Path(value)
+        if suffixes and path.suffix not in suffixes:
+            raise click.BadParameter(f"{path} must end in {' or '.join(suffixes)}")
+        if not (path.parent if str(path.parent) else Path(".")).is_dir():
+            raise click.BadParameter(f"{path}: folder {path.parent} does not exist")
+        return value
+
+    return check
 
 
 @click.group(cls=OneLineErrors, context_settings={"help_option_names": ["-h", "--help"]})

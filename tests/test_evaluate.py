@@ -203,3 +203,28 @@ def test_bad_input_is_one_line(tmp_path: Path, args: list[str], message: str) ->
 def test_neither_or_both_controllers_refused() -> None:
     res = CliRunner().invoke(cli, ["evaluate", "--world", "straight"])
     assert res.exit_code == 2 and "exactly one of --policy" in res.output
+
+
+@pytest.mark.parametrize(
+    ("command", "args", "message"),
+    [
+        ("evaluate", ["--json", "{tmp}/no/r.json"], "folder {tmp}/no does not exist"),
+        ("evaluate", ["--record", "{tmp}/r.txt"], "must end in .rrd"),
+        ("replay", ["--json", "{tmp}/no/r.json"], "folder {tmp}/no does not exist"),
+        ("replay", ["--record", "{tmp}/no/r.rrd"], "folder {tmp}/no does not exist"),
+        ("demo", ["--record", "{tmp}/demo.txt"], "must end in .rrd"),
+        ("filter", ["--json", "{tmp}/no/s.json"], "folder {tmp}/no does not exist"),
+    ],
+)
+def test_output_paths_are_checked_before_any_flight(
+    tmp_path: Path, command: str, args: list[str], message: str
+) -> None:
+    controller = ["--controller", "potential-field"] if command in ("evaluate", "replay") else []
+    extra = ["--world", "straight", "--episodes", "1"] if command == "evaluate" else []
+    argv = [command, *controller, *extra, *(a.format(tmp=tmp_path) for a in args)]
+    res = CliRunner().invoke(cli, argv)
+    assert res.exit_code == 2, res.output
+    lines = res.output.strip().splitlines()
+    # One line, and no flight: a run would print progress or a table first.
+    assert len(lines) == 1 and message.format(tmp=tmp_path) in lines[0]
+    assert not list(tmp_path.iterdir())

@@ -10,7 +10,7 @@ from typing import Any
 
 import click
 
-from rmfcli.cli import cli, user_errors
+from rmfcli.cli import cli, output_file, user_errors
 
 BAG_ARG = click.argument("bag", required=False, type=click.Path(path_type=Path))
 CLOUD_TOPIC = click.option(
@@ -140,12 +140,19 @@ def _print_inspect(info: dict[str, Any]) -> None:
     default=None,
     help="Output bag (same format as BAG) or .npz; default ./<name>_sor<suffix>.",
 )
-@click.option("--record", type=click.Path(path_type=Path), default=None, help="Write a rerun .rrd.")
+@click.option(
+    "--record",
+    type=click.Path(path_type=Path),
+    default=None,
+    callback=output_file(".rrd"),
+    help="Write a rerun .rrd.",
+)
 @click.option(
     "--json",
     "json_out",
     type=click.Path(path_type=Path),
     default=None,
+    callback=output_file(),
     help="Write the summary as JSON.",
 )
 @CLOUD_TOPIC

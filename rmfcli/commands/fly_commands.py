@@ -8,7 +8,7 @@ from typing import TYPE_CHECKING, Any
 
 import click
 
-from rmfcli.cli import cli, user_errors
+from rmfcli.cli import cli, output_file, user_errors
 
 if TYPE_CHECKING:
     from rmfcli.sim.lidar import LidarNoise
@@ -40,6 +40,7 @@ RECORD = click.option(
     "record_path",
     type=click.Path(dir_okay=False, path_type=Path),
     default=None,
+    callback=output_file(".rrd"),
     help="Write a rerun recording (.rrd).",
 )
 JSON_OUT = click.option(
@@ -47,6 +48,7 @@ JSON_OUT = click.option(
     "json_path",
     type=click.Path(dir_okay=False, path_type=Path),
     default=None,
+    callback=output_file(),
     help="Write the full report as JSON.",
 )
 CLOUD_EVERY = click.option(
@@ -202,10 +204,6 @@ def evaluate(
     for name in world_names:
         names += bundled_worlds() if name == "all" else [name]
     worlds = [load_world(n) for n in dict.fromkeys(names)]
-    if record_path is not None and record_path.suffix != ".rrd":
-        from rmfcli.errors import ConfigError
-
-        raise ConfigError(f"--record {record_path}: a rerun recording ends in .rrd")
     if uses_collision_free_waypoints(spec, collision_free):
         who = "a tracking policy has no LiDAR: it flies" if spec.task == "tracking" else "flying"
         click.echo(
@@ -364,11 +362,7 @@ def replay(
     """
     from dataclasses import replace
 
-    from rmfcli.errors import ConfigError
-
     policy_path, controller = default_controller(policy_path, controller)
-    if record_path is not None and record_path.suffix != ".rrd":
-        raise ConfigError(f"--record {record_path}: a rerun recording ends in .rrd")
     sor = None
     if not no_filter:
         from rmfcli.filtering import SorParams

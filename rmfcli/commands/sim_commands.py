@@ -6,7 +6,7 @@ from pathlib import Path
 
 import click
 
-from rmfcli.cli import cli, user_errors
+from rmfcli.cli import cli, output_file, user_errors
 
 
 @cli.command()
@@ -23,6 +23,7 @@ from rmfcli.cli import cli, user_errors
     type=click.Path(dir_okay=False, path_type=Path),
     default=Path("demo.rrd"),
     show_default=True,
+    callback=output_file(".rrd"),
     help="The rerun recording to write.",
 )
 @user_errors
