@@ -7,7 +7,6 @@ outside a dynamic edge's samples by more than ``max_extrapolation_ns`` give no t
 
 from __future__ import annotations
 
-from collections import defaultdict
 from collections.abc import Iterable
 from dataclasses import dataclass, field
 
@@ -173,9 +172,3 @@ class TfTree:
             f"{e.parent} → {c} ({'static' if e.static else f'dynamic, {len(e.stamps)} samples'})"
             for c, e in sorted(self._edges.items())
         ]
-
-    def children(self) -> dict[str, list[str]]:
-        out: dict[str, list[str]] = defaultdict(list)
-        for c, e in self._edges.items():
-            out[e.parent].append(c)
-        return dict(out)

@@ -19,11 +19,6 @@ class Copier(Protocol):
     def close(self) -> None: ...
 
 
-def output_kind(bag: Bag) -> str:
-    """``file`` or ``folder``: what a bag of this one's format is on disk."""
-    return "folder" if bag.path.is_dir() else "file"
-
-
 def check_output_name(bag: Bag, out: Path) -> None:
     """Refuse an output name whose suffix says another format than the input's."""
     if out.suffix == ".npz":

@@ -286,7 +286,7 @@ class RmfEnv(gym.Env[npt.NDArray[np.float32], npt.NDArray[np.float32]]):
         self._elapsed_steps += 1
         self._steps_since_shuffle += 1
 
-        reached = False
+        reached = near = False
         goal_error = self.goal - state.position
         is_last = self._waypoint_index == len(self._waypoints) - 1
         if self._fixed_world is not None:
@@ -343,7 +343,6 @@ class RmfEnv(gym.Env[npt.NDArray[np.float32], npt.NDArray[np.float32]]):
     def _scan(self, position: npt.NDArray[np.float64], rotation: npt.NDArray[np.float64]) -> None:
         self._ranges = self.lidar.scan(position, rotation, self.np_random)
         self._s_pc = self._features(self._ranges)
-        self._rotation_world_body = rotation
 
     def _observation(
         self, position: npt.NDArray[np.float64], velocity: npt.NDArray[np.float64]
@@ -378,7 +377,3 @@ class RmfEnv(gym.Env[npt.NDArray[np.float32], npt.NDArray[np.float32]]):
     def features(self) -> npt.NDArray[np.float32]:
         """``s_pc`` of the latest scan, (N·K,) metres (also present in obstacle-avoidance obs)."""
         return self._s_pc.copy()
-
-    @property
-    def rotation_world_body(self) -> npt.NDArray[np.float64]:
-        return np.asarray(self._rotation_world_body)

@@ -180,7 +180,6 @@ class Lidar:
         threads: int = 1,
     ) -> None:
         self.profile = get_profile(profile) if isinstance(profile, str) else profile
-        self.backend_name = backend
         self.backend = make_backend(backend, self.profile.max_range_m, threads)
         self.noise = noise or LidarNoise()
         self.directions_body = self.profile.directions_body()

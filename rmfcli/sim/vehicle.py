@@ -104,7 +104,6 @@ class AccelerationController:
         self.gains = gains or ControllerGains()
         self.accel_limit_mps2 = accel_limit_mps2
         b = allocation_matrix(params)
-        self._b = b
         self._b_pinv = b.T @ np.linalg.inv(b @ b.T)
         self._u_min = params.rotor_speed_min_radps**2
         self._u_max = params.rotor_speed_max_radps**2
