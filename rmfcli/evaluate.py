@@ -40,8 +40,9 @@ COLLISION_FREE_WAYPOINTS = "collision-free"
 
 @dataclass(frozen=True)
 class ControllerSpec:
-    """What flies: a loaded policy or the potential-field baseline, and the observation it
-    needs (a policy carries its own; the baseline takes the simulator's defaults). ``task``
+    """What flies: a loaded policy or a named baseline (``controllers.BASELINES``), and the
+    observation it needs (a policy carries its own; a baseline takes the simulator's defaults).
+    ``task``
     picks the environment's observation: ``oa`` (30,) or ``tracking`` (7,)."""
 
     name: str

@@ -3,7 +3,8 @@
 ``thesis`` reproduces the thesis exactly (Tables 7.1/7.2/7.4/7.5, Eq. 7.1/7.2: DDPG, 2 × 64
 ReLU, tanh, Adam, lr 1e-5, batch 32, γ 0.99, τ 0.001, N(0, 0.1²) noise, epochs of 2,000 steps).
 ``default`` keeps the thesis' observation, action and reward *structure* and learns from the
-potential-field expert (docs/training.md says why and what was measured).
+vortex-field expert (``controllers.VORTEX_FIELD``; docs/training.md says why and what was
+measured).
 """
 
 from __future__ import annotations
