@@ -438,8 +438,9 @@ class ReplayEnv:
         rel = recording.stamps_ns - recording.stamps_ns[0]
         self._rel_s = rel.astype(np.float64) / 1e9
         self._sensor_pos = recording.sensor_positions
-        # Per scan, the kept points and the removed ones, sensor frame, float32 (cached).
-        self._kept: dict[int, npt.NDArray[np.float32]] = {}
+        # The current scan's kept points, sensor frame, float32: a scan is used for several
+        # steps in a row and never again once the replay has moved on, so one is enough.
+        self._kept: tuple[int, npt.NDArray[np.float32]] | None = None
         self._scan = 0
         self._steps = 0
         self._wp = 0
@@ -526,12 +527,11 @@ class ReplayEnv:
         self._scan += int(np.argmin(d))
 
     def _kept_points(self, index: int) -> npt.NDArray[np.float32]:
-        pts = self._kept.get(index)
-        if pts is None:
+        if self._kept is None or self._kept[0] != index:
             cloud = self.recording.clouds[index]
             pts = np.ascontiguousarray(cloud[self.masks(index)], dtype=np.float32)
-            self._kept[index] = pts
-        return pts
+            self._kept = (index, pts)
+        return self._kept[1]
 
     def _sense(self) -> None:
         """Current scan → RMF body frame → ``s_pc`` and the nearest point."""
