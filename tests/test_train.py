@@ -127,6 +127,7 @@ def test_init_of_a_tracking_policy_into_obstacle_avoidance_is_refused(
         result.stderr.strip().splitlines() if result.stderr else result.output.strip().splitlines()
     )
     assert len(lines) == 1 and "task tracking (policy) vs oa" in lines[0]
+    assert not (tmp_path / "r").exists()  # refused before the run folder was made
 
 
 def test_thesis_preset_print_config() -> None:

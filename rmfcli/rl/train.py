@@ -97,18 +97,25 @@ def _export(model: Any, cfg: TrainConfig, env_cfg: Any, stage: int, path: Path) 
     return save_policy(module, meta, path)
 
 
-def _init_from_policy(model: Any, path: Path, cfg: TrainConfig, env_cfg: Any) -> None:
-    """Copy a policy file's actor weights into ``model`` (actor and its target)."""
-    import torch
-
+def _init_policy(path: Path, cfg: TrainConfig, env_cfg: Any) -> Any:
+    """The ``--init`` policy, loaded and checked against the controller being trained."""
     from rmfcli.rl.policy_file import load_policy
 
+    if not path.is_file():
+        raise PolicyError(f"--init {path}: no such policy file")
     policy = load_policy(path)
     policy.check_compatible(
         cfg.controller,
         env_cfg.features if cfg.controller == "oa" else None,
         source=f"the {cfg.controller} controller being trained",
     )
+    return policy
+
+
+def _init_from_policy(model: Any, policy: Any, path: Path | None) -> None:
+    """Copy a loaded policy's actor weights into ``model`` (actor and its target)."""
+    import torch
+
     state = dict(policy.module.mu.state_dict())
     try:
         model.actor.mu.load_state_dict(state)
@@ -221,16 +228,15 @@ def train(
         )
     elif cfg is None:
         raise ConfigError("a configuration or --resume is needed")
-    else:
+    # Before anything is written: a bad --init must not leave a run folder behind.
+    init = _init_policy(init_policy, cfg, env_config(cfg, cfg.stages[0])) if init_policy else None
+    if not resume:
         out.mkdir(parents=True, exist_ok=True)
         if (out / "checkpoint" / "state.json").exists():
             raise ConfigError(
                 f"{out} already holds a run; --resume {out} to continue it, or choose another --out"
             )
         (out / "config.yaml").write_text(yaml.safe_dump(resolved_config(cfg), sort_keys=False))
-    if init_policy is not None and not init_policy.is_file():
-        raise PolicyError(f"--init {init_policy}: no such policy file")
-
     logger = configure(str(out / "logs"), ["csv", "tensorboard"])
     results: list[StageResult] = []
     model: Any = None
@@ -256,8 +262,8 @@ def train(
                 stage_start = int(state["stage_start"])
         elif model is None:
             model = make_model(cfg, env_cfg, venv, expert)
-            if init_policy is not None:
-                _init_from_policy(model, init_policy, cfg, env_cfg)
+            if init is not None:
+                _init_from_policy(model, init, init_policy)
         else:
             model.set_env(venv)
         if fresh_stage:
