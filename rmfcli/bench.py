@@ -333,6 +333,8 @@ def markdown(result: dict[str, Any]) -> str:
 
 
 def write(result: dict[str, Any], json_path: Path, markdown_path: Path | None) -> None:
+    from rmfcli.bags.output import write_text
+
     for path, text in (
         (json_path, json.dumps(result, indent=2)),
         (markdown_path, markdown(result) if markdown_path else None),
@@ -340,9 +342,7 @@ def write(result: dict[str, Any], json_path: Path, markdown_path: Path | None) -
         if path is None or text is None:
             continue
         path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_name(path.name + ".part")
-        tmp.write_text(text)
-        os.replace(tmp, path)
+        write_text(path, text)
 
 
 THESIS_ONBOARD_DECISION_MS = 150.0

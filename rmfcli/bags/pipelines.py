@@ -34,12 +34,6 @@ def _no_progress(done: int, total: int) -> None:
     pass
 
 
-def write_json(path: Path, data: Any) -> None:
-    """Write ``data`` as indented JSON, atomically."""
-    with atomic_path(Path(path)) as tmp:
-        tmp.write_text(json.dumps(data, indent=2) + "\n")
-
-
 # -- inspect -----------------------------------------------------------------------------------
 
 
@@ -359,4 +353,4 @@ def _write_features_csv(
             f.write(f"{int(stamps[i])},{d},{p}\n")
 
 
-__all__ = ["INFO_TOPIC", "bag_features", "filter_bag", "inspect_bag", "write_json"]
+__all__ = ["INFO_TOPIC", "bag_features", "filter_bag", "inspect_bag"]

@@ -173,7 +173,8 @@ def filter_cmd(
     unchanged (or an .npz), and prints scans, points in, points kept and ms per scan.
     """
     from rmfcli.bags import open_bag
-    from rmfcli.bags.pipelines import filter_bag, write_json
+    from rmfcli.bags.output import write_json
+    from rmfcli.bags.pipelines import filter_bag
     from rmfcli.filtering import SorParams
 
     params = SorParams(k=sor_k, std_ratio=sor_n, semantics=sor_semantics)

@@ -88,7 +88,7 @@ def parse_lidar_noise(text: str | None) -> LidarNoise:
 def _write_json(path: Path | None, data: Any) -> None:
     if path is None:
         return
-    from rmfcli.bags.pipelines import write_json
+    from rmfcli.bags.output import write_json
 
     write_json(path, _finite(data))
 

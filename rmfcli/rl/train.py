@@ -15,7 +15,6 @@ Run folder layout::
 from __future__ import annotations
 
 import json
-import os
 import shutil
 import time
 from collections.abc import Callable
@@ -214,6 +213,7 @@ def train(
     import torch
     from stable_baselines3.common.logger import configure
 
+    from rmfcli.bags.output import atomic_path, write_json
     from rmfcli.rl.callbacks import Checkpoint, EpochStats, save_checkpoint
     from rmfcli.rl.curves import plot_curves
     from rmfcli.rl.evaluation import evaluate
@@ -321,9 +321,7 @@ def train(
                 "global_step": int(model.num_timesteps),
             }
         )
-        tmp = stage_dir / "eval.part.json"
-        tmp.write_text(json.dumps(evaluation, indent=2))
-        os.replace(tmp, stage_dir / "eval.json")
+        write_json(stage_dir / "eval.json", evaluation)
         done_stages.add(stage)
         save_checkpoint(
             model, out / "checkpoint", {**run_state, "done_stages": sorted(done_stages)}
@@ -338,8 +336,8 @@ def train(
         results.append(
             StageResult(cfg.controller, stage, stage_steps, wall, evaluation, policy_path)
         )
-        shutil.copyfile(policy_path, out / "policy.part.pt")
-        os.replace(out / "policy.part.pt", out / "policy.pt")
+        with atomic_path(out / "policy.pt") as tmp:
+            shutil.copyfile(policy_path, tmp)
         plot_curves(
             out / "epochs.csv", out / "curves.png", title=f"{cfg.preset} preset, {cfg.controller}"
         )
