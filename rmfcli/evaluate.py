@@ -16,7 +16,7 @@ from __future__ import annotations
 import functools
 import math
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, cast
 
@@ -54,15 +54,22 @@ class ControllerSpec:
 
 
 def controller_spec(
-    policy_path: Path | None, baseline: str | None, tasks: Sequence[str] = ("oa",)
+    policy_path: Path | None,
+    baseline: str | None,
+    tasks: Sequence[str] = ("oa",),
+    feature_overrides: dict[str, Any] | None = None,
 ) -> ControllerSpec:
     """The controller of ``--policy FILE`` or ``--controller NAME`` (``controllers.BASELINES``).
 
     A policy's task comes from its metadata and must be one of ``tasks``: ``evaluate`` flies
     both (``TASKS``); replay and demo feed LiDAR features and take ``oa`` only.
+    ``feature_overrides`` (``FeatureParams`` fields: ``replay --sectors`` …) change the
+    feature layout: a baseline is built on the changed layout; a policy must have been trained
+    on it.
 
     Raises:
-        PolicyError: a missing or foreign policy file, a policy of a task not in ``tasks``.
+        PolicyError: a missing or foreign policy file, a policy of a task not in ``tasks``, a
+            policy trained on other features than the overrides ask for.
         ConfigError: both or neither given.
     """
     from rmfcli.controllers import BASELINES, PotentialFieldController, baseline_gains
@@ -75,8 +82,9 @@ def controller_spec(
         name = str(baseline)
         if name not in BASELINES:
             raise ConfigError(f"unknown controller {name!r}; known: {', '.join(BASELINES)}")
-        gains = baseline_gains(name)
-        return ControllerSpec(name, functools.partial(PotentialFieldController, gains=gains))
+        features = replace(FeatureParams(), **(feature_overrides or {}))
+        make = functools.partial(PotentialFieldController, features, baseline_gains(name))
+        return ControllerSpec(name, make, features=features)
     from rmfcli.rl.policy_file import load_policy
 
     policy = load_policy(policy_path)
@@ -85,6 +93,9 @@ def controller_spec(
             f"{policy_path}: a {policy.task} policy; this command flies "
             f"{' and '.join(tasks)} policies"
         )
+    if feature_overrides:
+        wanted = replace(policy.features, **feature_overrides)
+        policy.check_compatible(policy.task, wanted, source="this replay")
     meta = policy.metadata
     if float(meta.get("action_scale_mps2", 1.0)) != 1.0:
         raise PolicyError(

@@ -228,3 +228,14 @@ def test_output_paths_are_checked_before_any_flight(
     # One line, and no flight: a run would print progress or a table first.
     assert len(lines) == 1 and message.format(tmp=tmp_path) in lines[0]
     assert not list(tmp_path.iterdir())
+
+
+def test_feature_overrides_build_the_baseline_on_the_new_layout() -> None:
+    from rmfcli.evaluate import controller_spec
+
+    spec = controller_spec(None, "vortex-field", feature_overrides={"sectors": 12, "stacks": 2})
+    assert (spec.features.sectors, spec.features.stacks) == (12, 2)
+    field = spec.make()
+    assert field.features == spec.features and field.gains.tangential > 0
+    obs = np.concatenate([[3.0, 0, 0, 0, 0, 0], np.full(24, 20.0)]).astype(np.float32)
+    assert field(obs).shape == (3,)

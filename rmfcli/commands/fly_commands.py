@@ -360,7 +360,6 @@ def replay(
     Without BAG, the bundled (synthetic) mine flight; without --policy or --controller,
     policies/oa.pt (the potential-field baseline while that file does not exist).
     """
-    from dataclasses import replace
 
     policy_path, controller = default_controller(policy_path, controller)
     sor = None
@@ -370,7 +369,6 @@ def replay(
         sor = SorParams(k=sor_k, std_ratio=sor_n, semantics=sor_semantics)
     from rmfcli.evaluate import controller_spec
 
-    spec = controller_spec(policy_path, controller)
     overrides: dict[str, Any] = {}
     if sectors is not None:
         overrides["sectors"] = sectors
@@ -380,19 +378,12 @@ def replay(
         overrides["elevation_min_deg"], overrides["elevation_max_deg"] = elevation
     if max_range is not None:
         overrides["max_range_m"] = max_range
-    features = replace(spec.features, **overrides)
-    controller_obj = spec.make()
-    if hasattr(controller_obj, "check_compatible"):
-        controller_obj.check_compatible("oa", features, source="this replay")
-    elif overrides:
-        from rmfcli.controllers import PotentialFieldController, baseline_gains
-
-        controller_obj = PotentialFieldController(features, baseline_gains(spec.name))
+    spec = controller_spec(policy_path, controller, feature_overrides=overrides)
     result = replay_to_outputs(
         bag,
-        controller_obj,
+        spec.make(),
         spec.name,
-        features=features,
+        features=spec.features,
         decision_hz=spec.decision_hz,
         sor=sor,
         sync=sync,
