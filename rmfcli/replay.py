@@ -45,6 +45,7 @@ from rmfcli.errors import BagError, ConfigError
 from rmfcli.features import FeatureParams, odometry_features, pointcloud_features
 from rmfcli.filtering import SorParams, statistical_outlier_removal
 from rmfcli.geometry import make_transform
+from rmfcli.sim.world import GOAL_SPEED_MPS, WAYPOINT_RADIUS_M
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -58,9 +59,6 @@ COLLISION_RADIUS_M = 0.22
 # a recording that flew faster than the RMF, near enough that a route passing the same place
 # twice does not jump ahead.
 NEAREST_POSE_WINDOW = 30
-# Same rules as the evaluation worlds (SPEC §7).
-WAYPOINT_RADIUS_M = 0.45
-GOAL_SPEED_MPS = 0.3
 TIME_PER_M_S = 3.0
 MIN_TIME_S = 30.0
 

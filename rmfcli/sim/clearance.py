@@ -14,7 +14,7 @@ import math
 import numpy as np
 import numpy.typing as npt
 
-from rmfcli.sim.mesh import floor_box, pyramid_vertices
+from rmfcli.sim.mesh import PYRAMID_TRIANGLES, floor_box, pyramid_vertices
 from rmfcli.sim.world import Box, Cylinder, Obstacle, Pyramid, World
 
 FloatArray = npt.NDArray[np.float64]
@@ -128,7 +128,6 @@ def _closest_on_triangles(p: FloatArray, a: FloatArray, b: FloatArray, c: FloatA
 
 
 # Triangles of a pyramid over ``pyramid_vertices``' order: base (two), then the four sides.
-_PYRAMID_TRIANGLES = np.array([[0, 2, 1], [0, 3, 2], [0, 1, 4], [1, 2, 4], [2, 3, 4], [3, 0, 4]])
 
 
 def pyramid_distance(
@@ -143,7 +142,7 @@ def pyramid_distance(
     out = np.zeros((len(p), len(pyramids)))
     for j, pyr in enumerate(pyramids):
         v = pyramid_vertices(pyr)
-        tri = v[_PYRAMID_TRIANGLES]
+        tri = v[PYRAMID_TRIANGLES]
         a, b, c = tri[:, 0], tri[:, 1], tri[:, 2]
         closest = _closest_on_triangles(p, a, b, c)
         unsigned = np.linalg.norm(closest - p[:, None, :], axis=-1).min(axis=1)

@@ -37,14 +37,10 @@ from rmfcli.sim.stages import (
     random_spawn_goal,
 )
 from rmfcli.sim.vehicle import AccelerationController, VehicleParams
-from rmfcli.sim.world import World
+from rmfcli.sim.world import GOAL_SPEED_MPS, WAYPOINT_RADIUS_M, World
 
 Task = Literal["oa", "tracking"]
 
-# Evaluation worlds (SPEC §7): the next waypoint appears within δ_r; the last one also needs
-# ‖v‖ < δ_v.
-WORLD_WAYPOINT_RADIUS_M = 0.45
-WORLD_GOAL_SPEED_MPS = 0.3
 # A world flight may take this many seconds per metre of waypoint path (at least the minimum).
 WORLD_TIME_PER_M_S = 3.0
 WORLD_MIN_TIME_S = 60.0
@@ -290,9 +286,9 @@ class RmfEnv(gym.Env[npt.NDArray[np.float32], npt.NDArray[np.float32]]):
         goal_error = self.goal - state.position
         is_last = self._waypoint_index == len(self._waypoints) - 1
         if self._fixed_world is not None:
-            near = float(np.linalg.norm(goal_error)) < WORLD_WAYPOINT_RADIUS_M
+            near = float(np.linalg.norm(goal_error)) < WAYPOINT_RADIUS_M
             if near and is_last:
-                reached = float(np.linalg.norm(state.velocity)) < WORLD_GOAL_SPEED_MPS
+                reached = float(np.linalg.norm(state.velocity)) < GOAL_SPEED_MPS
         else:
             p = self.reward_params
             reached = goal_reached(goal_error, state.velocity, p.delta_r_m, p.delta_v_mps)

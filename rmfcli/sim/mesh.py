@@ -93,11 +93,14 @@ def pyramid_vertices(pyr: Pyramid) -> npt.NDArray[np.float64]:
     return base @ _yaw_matrix(pyr.yaw_deg).T + np.asarray(pyr.center)
 
 
+# Over ``pyramid_vertices``: the base (two triangles), then the four sides, outward-wound.
+PYRAMID_TRIANGLES = np.array(
+    [[0, 2, 1], [0, 3, 2], [0, 1, 4], [1, 2, 4], [2, 3, 4], [3, 0, 4]], dtype=np.int32
+)
+
+
 def pyramid_mesh(pyr: Pyramid) -> Mesh:
-    tris = np.array(
-        [[0, 2, 1], [0, 3, 2], [0, 1, 4], [1, 2, 4], [2, 3, 4], [3, 0, 4]], dtype=np.int32
-    )
-    return pyramid_vertices(pyr), tris
+    return pyramid_vertices(pyr), PYRAMID_TRIANGLES.copy()
 
 
 def floor_box(floor_size: tuple[float, float]) -> Box:

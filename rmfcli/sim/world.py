@@ -118,6 +118,12 @@ def named_shape(kind: str, x: float, y: float, yaw_deg: float = 0.0) -> tuple[Ob
     raise ValueError(f"unknown shape type {kind!r}; known: {', '.join(SHAPE_TYPES)}")
 
 
+# Flying a world's waypoints (SPEC §7), in simulation and against recorded data alike: the
+# next waypoint appears within δ_r; the last one also needs ‖v‖ < δ_v.
+WAYPOINT_RADIUS_M = 0.45
+GOAL_SPEED_MPS = 0.3
+
+
 @dataclass(frozen=True)
 class World:
     """A world: obstacles, an optional floor, a spawn and the waypoints to visit in order.
