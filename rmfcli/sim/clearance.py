@@ -2,20 +2,27 @@
 
 Pure numpy, vectorised over points and over obstacles of one kind. Every distance is in metres,
 {w}; it is negative inside a solid (minus the depth to its surface) and exact for all three
-primitives: boxes (with yaw) and vertical cylinders in closed form, square pyramids as the
-distance to their triangles outside and to their face planes inside (exact for any convex
+primitives: boxes (with yaw) and cylinders (along any axis) in closed form, square pyramids as
+the distance to their triangles outside and to their face planes inside (exact for any convex
 solid). The floor is the slab of ``mesh.floor_box``: top face at z = 0, 0.1 m thick.
+
+Triangle meshes (``MeshSolid``) need not be closed — a tunnel is only the rock's surface — so
+their sign cannot come from an inside/outside test: it comes from the winding. The distance is
+to the nearest triangle (Embree's closest-point query), negative where the point lies behind
+that triangle, on the side its normal turns away from (in the rock).
 """
 
 from __future__ import annotations
 
+import functools
 import math
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
 
 from rmfcli.sim.mesh import PYRAMID_TRIANGLES, floor_box, pyramid_vertices
-from rmfcli.sim.world import Box, Cylinder, Obstacle, Pyramid, World
+from rmfcli.sim.world import Box, Cylinder, MeshSolid, Obstacle, Pyramid, World
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -66,11 +73,15 @@ def cylinder_distance(
     if not cylinders:
         return np.zeros((len(p), 0))
     centers = np.array([c.center for c in cylinders], dtype=np.float64)
+    axes = np.array([c.axis for c in cylinders], dtype=np.float64)
+    axes /= np.linalg.norm(axes, axis=1, keepdims=True)
     radius = np.array([c.radius for c in cylinders], dtype=np.float64)
     half_h = 0.5 * np.array([c.height for c in cylinders], dtype=np.float64)
     rel = p[:, None, :] - centers[None, :, :]
-    d_radial = np.hypot(rel[..., 0], rel[..., 1]) - radius
-    d_axial = np.abs(rel[..., 2]) - half_h
+    along = np.einsum("mck,ck->mc", rel, axes)
+    across = rel - along[..., None] * axes[None, :, :]
+    d_radial = np.linalg.norm(across, axis=-1) - radius
+    d_axial = np.abs(along) - half_h
     d = np.stack([d_radial, d_axial], axis=-1)
     outside = np.linalg.norm(np.maximum(d, 0.0), axis=-1)
     inside = np.minimum(d.max(axis=-1), 0.0)
@@ -155,12 +166,56 @@ def pyramid_distance(
     return out
 
 
+@functools.lru_cache(maxsize=8)
+def _closest_point_scene(mesh: MeshSolid) -> Any:
+    """An Embree scene of ``mesh`` for closest-point queries, kept for the next query: spawn
+    sampling asks about the same world hundreds of times an epoch."""
+    import open3d as o3d
+
+    scene = o3d.t.geometry.RaycastingScene(nthreads=1)
+    scene.add_triangles(
+        o3d.core.Tensor.from_numpy(np.ascontiguousarray(mesh.vertices, dtype=np.float32)),
+        o3d.core.Tensor.from_numpy(np.ascontiguousarray(mesh.triangles, dtype=np.uint32)),
+    )
+    return scene
+
+
+def mesh_distance(
+    points: npt.ArrayLike, meshes: list[MeshSolid] | tuple[MeshSolid, ...]
+) -> FloatArray:
+    """Signed distance (M, S), metres, from ``points`` (M, 3), {w}, to each triangle mesh.
+
+    The magnitude is the distance to the nearest triangle; the sign is that of
+    (p − closest)·n with n the nearest triangle's normal (faces wind counter-clockwise seen
+    from free space), so a point in the rock behind a tunnel wall is negative.
+    """
+    import open3d as o3d
+
+    p = _as_points(points)
+    out = np.zeros((len(p), len(meshes)))
+    if not len(p):
+        return out
+    query = o3d.core.Tensor.from_numpy(np.ascontiguousarray(p, dtype=np.float32))
+    for j, mesh in enumerate(meshes):
+        if not len(mesh.triangles):
+            out[:, j] = math.inf
+            continue
+        result = _closest_point_scene(mesh).compute_closest_points(query)
+        offset = p - result["points"].numpy().astype(np.float64)
+        side = np.einsum("mk,mk->m", offset, result["primitive_normals"].numpy())
+        dist = np.linalg.norm(offset, axis=1)
+        out[:, j] = np.where(side < 0.0, -dist, dist)
+    return out
+
+
 def obstacle_distance(points: npt.ArrayLike, obstacle: Obstacle) -> FloatArray:
     """Signed distance (M,), metres, from ``points`` (M, 3), {w}, to one obstacle."""
     if isinstance(obstacle, Box):
         return box_distance(points, [obstacle])[:, 0]
     if isinstance(obstacle, Cylinder):
         return cylinder_distance(points, [obstacle])[:, 0]
+    if isinstance(obstacle, MeshSolid):
+        return mesh_distance(points, [obstacle])[:, 0]
     return pyramid_distance(points, [obstacle])[:, 0]
 
 
@@ -184,6 +239,7 @@ def signed_distance(
         box_distance(p, boxes),
         cylinder_distance(p, [o for o in obstacles if isinstance(o, Cylinder)]),
         pyramid_distance(p, [o for o in obstacles if isinstance(o, Pyramid)]),
+        mesh_distance(p, [o for o in obstacles if isinstance(o, MeshSolid)]),
     ]
     d = np.concatenate(parts, axis=1)
     if d.shape[1] == 0:

@@ -10,7 +10,7 @@ import math
 import numpy as np
 import numpy.typing as npt
 
-from rmfcli.sim.world import Box, Cylinder, Obstacle, Pyramid, World
+from rmfcli.sim.world import Box, Cylinder, MeshSolid, Obstacle, Pyramid, World
 
 Mesh = tuple[npt.NDArray[np.float64], npt.NDArray[np.int32]]
 
@@ -45,6 +45,25 @@ def _yaw_matrix(yaw_deg: float) -> npt.NDArray[np.float64]:
     return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
 
 
+def rotation_z_to(axis: tuple[float, float, float]) -> npt.NDArray[np.float64]:
+    """(3, 3) the rotation that takes +z onto the unit vector ``axis`` (the shortest one).
+
+    A cylinder along ``axis`` is the vertical cylinder rotated by it, in the mesh, in PyBullet
+    and in the clearance checks alike.
+    """
+    a = np.asarray(axis, dtype=np.float64)
+    a = a / np.linalg.norm(a)
+    z = np.array([0.0, 0.0, 1.0])
+    c = float(z @ a)
+    if c > 1.0 - 1e-12:
+        return np.eye(3)
+    if c < -1.0 + 1e-12:  # upside down: half a turn about x
+        return np.diag([1.0, -1.0, -1.0])
+    v = np.cross(z, a)
+    vx = np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
+    return np.asarray(np.eye(3) + vx + vx @ vx / (1.0 + c))
+
+
 def box_mesh(box: Box) -> Mesh:
     v = (_BOX_CORNERS * np.asarray(box.size)) @ _yaw_matrix(box.yaw_deg).T + np.asarray(box.center)
     return v, _BOX_TRIANGLES.copy()
@@ -60,8 +79,9 @@ def cylinder_mesh(cyl: Cylinder, segments: int = CYLINDER_SEGMENTS) -> Mesh:
     n = segments
     r = cyl.radius * 2.0 / (1.0 + math.cos(math.pi / n))
     ang = np.arange(n) * (2.0 * math.pi / n)
-    cx, cy, cz = cyl.center
-    z0, z1 = cz - 0.5 * cyl.height, cz + 0.5 * cyl.height
+    # Built vertical about the origin, then turned onto the axis and moved to the centre.
+    cx, cy = 0.0, 0.0
+    z0, z1 = -0.5 * cyl.height, 0.5 * cyl.height
     ring = np.stack([cx + r * np.cos(ang), cy + r * np.sin(ang)], axis=1)
     v = np.concatenate(
         [
@@ -81,6 +101,7 @@ def cylinder_mesh(cyl: Cylinder, segments: int = CYLINDER_SEGMENTS) -> Mesh:
             np.stack([np.full(n, top_c), n + i, n + j], axis=1),
         ]
     ).astype(np.int32)
+    v = v @ rotation_z_to(cyl.axis).T + np.asarray(cyl.center)
     return v, tris
 
 
@@ -115,6 +136,8 @@ def obstacle_mesh(obstacle: Obstacle) -> Mesh:
         return box_mesh(obstacle)
     if isinstance(obstacle, Cylinder):
         return cylinder_mesh(obstacle)
+    if isinstance(obstacle, MeshSolid):
+        return obstacle.vertices, obstacle.triangles
     return pyramid_mesh(obstacle)
 
 

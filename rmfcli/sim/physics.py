@@ -13,9 +13,10 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from rmfcli.sim.mesh import floor_box, pyramid_vertices
+from rmfcli.geometry import matrix_to_quaternion
+from rmfcli.sim.mesh import floor_box, pyramid_vertices, rotation_z_to
 from rmfcli.sim.vehicle import GRAVITY_MPS2, AccelerationController, VehicleParams
-from rmfcli.sim.world import Box, Cylinder, Obstacle, Pyramid, World
+from rmfcli.sim.world import Box, Cylinder, MeshSolid, Obstacle, Pyramid, World
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -27,6 +28,10 @@ class StaticBodies:
     and reused: PyBullet never frees a shape that a body has used, so making new ones at every
     re-shuffle (every epoch, every seeded reset) would grow the client without bound. A shape
     is therefore built in the obstacle's own frame and placed by the body's pose.
+
+    A triangle mesh (``MeshSolid``) is a static concave trimesh in {w} itself. Its shape cannot
+    be shared with another world's, so it is removed with its body — the one kind of shape a
+    re-shuffle (the confined-space stage draws a new mine every epoch) throws away.
     """
 
     def __init__(self, pb: Any, client: int) -> None:
@@ -34,11 +39,15 @@ class StaticBodies:
         self._client = client
         self.body_ids: list[int] = []
         self._shapes: dict[tuple[Any, ...], int] = {}
+        self._mesh_shapes: list[int] = []
 
     def replace(self, world: World) -> None:
         pb, cid = self._pb, self._client
         for body in self.body_ids:
             pb.removeBody(body, physicsClientId=cid)
+        for shape in self._mesh_shapes:
+            pb.removeCollisionShape(shape, physicsClientId=cid)
+        self._mesh_shapes = []
         obstacles: list[Obstacle] = list(world.obstacles)
         if world.floor_size is not None:
             obstacles.append(floor_box(world.floor_size))
@@ -49,8 +58,26 @@ class StaticBodies:
         """Collision shapes made so far (one per distinct geometry)."""
         return len(self._shapes)
 
+    def _mesh_shape(self, mesh: MeshSolid) -> int:
+        pb, cid = self._pb, self._client
+        shape = int(
+            pb.createCollisionShape(
+                pb.GEOM_MESH,
+                vertices=mesh.vertices.tolist(),
+                indices=mesh.triangles.reshape(-1).tolist(),
+                flags=pb.GEOM_FORCE_CONCAVE_TRIMESH,
+                physicsClientId=cid,
+            )
+        )
+        if shape < 0:
+            raise RuntimeError(f"PyBullet refused the triangle mesh {mesh.name!r}")
+        self._mesh_shapes.append(shape)
+        return shape
+
     def _shape(self, obstacle: Obstacle) -> int:
         pb, cid = self._pb, self._client
+        if isinstance(obstacle, MeshSolid):
+            return self._mesh_shape(obstacle)
         if isinstance(obstacle, Box):
             key: tuple[Any, ...] = ("box", *obstacle.size)
         elif isinstance(obstacle, Cylinder):
@@ -78,12 +105,20 @@ class StaticBodies:
 
     def _create(self, obstacle: Obstacle) -> int:
         pb = self._pb
-        yaw = math.radians(getattr(obstacle, "yaw_deg", 0.0))
+        if isinstance(obstacle, MeshSolid):
+            position, orientation = [0.0, 0.0, 0.0], [0.0, 0.0, 0.0, 1.0]
+        elif isinstance(obstacle, Cylinder):
+            position = list(obstacle.center)
+            orientation = list(matrix_to_quaternion(rotation_z_to(obstacle.axis)))
+        else:
+            yaw = math.radians(obstacle.yaw_deg)
+            position = list(obstacle.center)
+            orientation = list(pb.getQuaternionFromEuler([0.0, 0.0, yaw]))
         body = pb.createMultiBody(
             baseMass=0.0,
             baseCollisionShapeIndex=self._shape(obstacle),
-            basePosition=list(obstacle.center),
-            baseOrientation=list(pb.getQuaternionFromEuler([0.0, 0.0, yaw])),
+            basePosition=position,
+            baseOrientation=orientation,
             physicsClientId=self._client,
         )
         return int(body)

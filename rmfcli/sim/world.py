@@ -27,11 +27,20 @@ class Box:
 
 @dataclass(frozen=True)
 class Cylinder:
-    """A vertical solid cylinder; ``center`` is its centroid."""
+    """A solid cylinder; ``center`` is its centroid, ``height`` its length along ``axis``.
+
+    ``axis`` is a unit vector in {w}; the default (0, 0, 1) is the vertical cylinder of the
+    thesis' worlds, any other direction a pipe, a cable or a prop lying at an angle.
+    """
 
     center: Vec3
     radius: float
     height: float
+    axis: Vec3 = (0.0, 0.0, 1.0)
+
+    @property
+    def vertical(self) -> bool:
+        return self.axis == (0.0, 0.0, 1.0)
 
 
 @dataclass(frozen=True)
@@ -44,8 +53,56 @@ class Pyramid:
     yaw_deg: float = 0.0
 
 
+@dataclass(frozen=True, eq=False)
+class MeshSolid:
+    """A static triangle mesh: rock walls of a tunnel, a scanned room, a prop from a CAD file.
+
+    Its faces wind counter-clockwise seen from free space (normals point into the air), so a
+    closed mesh bounds a solid and the inner surface of a tunnel bounds the rock around it;
+    the sign of a clearance distance comes from that winding (``clearance.mesh_distance``).
+
+    Attributes:
+        vertices: (V, 3) float64, metres, {w} (the world file's pose already applied).
+        triangles: (T, 3) int32 vertex indices.
+        name: where it came from, for messages (a file name or ``meshes[i]``).
+
+    Two meshes are equal when their vertices and triangles are; the hash is the content's.
+    """
+
+    vertices: npt.NDArray[np.float64]
+    triangles: npt.NDArray[np.int32]
+    name: str = "mesh"
+
+    def __post_init__(self) -> None:
+        v = np.ascontiguousarray(self.vertices, dtype=np.float64).reshape(-1, 3)
+        t = np.ascontiguousarray(self.triangles, dtype=np.int32).reshape(-1, 3)
+        v.flags.writeable = False
+        t.flags.writeable = False
+        object.__setattr__(self, "vertices", v)
+        object.__setattr__(self, "triangles", t)
+        object.__setattr__(self, "_key", hash((v.tobytes(), t.tobytes())))
+
+    def __eq__(self, other: object) -> bool:
+        if not isinstance(other, MeshSolid):
+            return NotImplemented
+        return (
+            self._key == other._key  # type: ignore[attr-defined]
+            and np.array_equal(self.vertices, other.vertices)
+            and np.array_equal(self.triangles, other.triangles)
+        )
+
+    def __hash__(self) -> int:
+        return int(self._key)  # type: ignore[attr-defined]
+
+    @property
+    def center(self) -> Vec3:
+        """Centre of its bounding box, metres, {w}."""
+        c = 0.5 * (self.vertices.min(axis=0) + self.vertices.max(axis=0))
+        return (float(c[0]), float(c[1]), float(c[2]))
+
+
 # A runtime alias (isinstance-free unions need 3.10 syntax at run time, which we have).
-Obstacle = Box | Cylinder | Pyramid
+Obstacle = Box | Cylinder | Pyramid | MeshSolid
 
 # The thesis' named shapes (Fig. 6.8), defined once here. Heights are chosen for flight at
 # z ≈ 0.5–6 m: a pillar is taller than any flight height, a t-block low enough to fly over,

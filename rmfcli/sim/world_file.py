@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import math
 import os
+import re
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from importlib import resources
@@ -22,30 +23,102 @@ import yaml
 
 from rmfcli.errors import WorldError
 from rmfcli.sim.clearance import RMF_CLEARANCE_M, signed_distance
-from rmfcli.sim.world import SHAPE_TYPES, Box, Cylinder, Obstacle, Pyramid, Vec3, World, named_shape
+from rmfcli.sim.mesh_io import (
+    MAX_COORDINATE_M,
+    MAX_MESH_TRIANGLES,
+    check_mesh,
+    pose_matrix,
+    read_mesh_file,
+    write_mesh_file,
+)
+from rmfcli.sim.world import (
+    SHAPE_TYPES,
+    Box,
+    Cylinder,
+    MeshSolid,
+    Obstacle,
+    Pyramid,
+    Vec3,
+    World,
+    named_shape,
+)
 
-TOP_KEYS = ("name", "floor", "boxes", "cylinders", "pyramids", "shapes", "spawn", "waypoints")
+TOP_KEYS = (
+    "name",
+    "floor",
+    "boxes",
+    "cylinders",
+    "pyramids",
+    "shapes",
+    "meshes",
+    "spawn",
+    "waypoints",
+)
 _REQUIRED_TOP = ("name", "spawn", "waypoints")
 WORLD_SUFFIXES = (".yaml", ".yml")
+# Limits where a number stops making physical sense (docs/worlds.md): a world file is written
+# by hand or by a generator, never with more of these.
+MAX_OBSTACLES = 5_000
+MAX_WAYPOINTS = 10_000
+MAX_NESTING = 20
 
 
 @dataclass(frozen=True)
 class _Ctx:
-    """Where we are: the file's name (for messages) and a dotted path into the document."""
+    """Where we are: the file's name (for messages), a dotted path into the document, and the
+    folder that relative mesh paths start from."""
 
     source: str
     where: str
+    base_dir: Path | None = None
 
     def at(self, key: str | int) -> _Ctx:
         if isinstance(key, int):
-            return _Ctx(self.source, f"{self.where}[{key}]")
-        return _Ctx(self.source, f"{self.where}.{key}" if self.where else key)
+            return _Ctx(self.source, f"{self.where}[{key}]", self.base_dir)
+        return _Ctx(self.source, f"{self.where}.{key}" if self.where else key, self.base_dir)
 
     def error(self, node: yaml.Node | None, reason: str) -> WorldError:
         line = f":{node.start_mark.line + 1}" if node is not None else ""
         prefix = f"{self.where}: " if self.where else ""
         return WorldError(f"{self.source}{line}: {prefix}{reason}")
 
+
+class _Refused(yaml.MarkedYAMLError):
+    """A document the loader will not build: aliases or nesting past ``MAX_NESTING``."""
+
+
+class _WorldLoader(yaml.SafeLoader):
+    """YAML 1.2's numbers (``5e-1`` and ``1e9`` are floats, not strings as YAML 1.1 has it),
+    no aliases (``*a`` can multiply one box into millions), bounded nesting."""
+
+    def __init__(self, stream: str) -> None:
+        super().__init__(stream)
+        self._depth = 0
+
+    def compose_node(self, parent: Any, index: Any) -> Any:
+        if self.check_event(yaml.AliasEvent):
+            event = self.peek_event()
+            raise _Refused(
+                problem="aliases (*name) are not allowed in a world file; write the items out",
+                problem_mark=event.start_mark,
+            )
+        self._depth += 1
+        try:
+            if self._depth > MAX_NESTING:
+                raise _Refused(
+                    problem=f"nested deeper than {MAX_NESTING} levels; a world file is flat",
+                    problem_mark=self.peek_event().start_mark,
+                )
+            return super().compose_node(parent, index)
+        finally:
+            self._depth -= 1
+
+
+_WorldLoader.add_implicit_resolver(
+    "tag:yaml.org,2002:float",
+    re.compile(r"^[-+]?(?:[0-9][0-9_]*)(?:\.[0-9_]*)?[eE][-+]?[0-9]+$"),
+    list("-+0123456789"),
+)
 
 _SCALAR = yaml.SafeLoader("")
 
@@ -88,16 +161,33 @@ def _sequence(node: yaml.Node, ctx: _Ctx) -> list[yaml.Node]:
     return list(node.value)
 
 
+def _scalar(node: yaml.Node, ctx: _Ctx) -> Any:
+    if not isinstance(node, yaml.ScalarNode):
+        return None
+    try:
+        return _SCALAR.construct_object(node)
+    except (ValueError, OverflowError):  # a 5,000-digit integer
+        raise ctx.error(node, f"not a usable number: {node.value[:20]}…") from None
+
+
 def _number(node: yaml.Node, ctx: _Ctx, positive: bool = False) -> float:
-    value = _SCALAR.construct_object(node) if isinstance(node, yaml.ScalarNode) else None
+    value = _scalar(node, ctx)
     # bool is an int in Python, but `size: [yes, 1, 1]` is surely a mistake.
     if isinstance(value, bool) or not isinstance(value, (int, float)):
         raise ctx.error(node, f"expected a number, got {_kind(node)}")
-    x = float(value)
+    try:
+        x = float(value)
+    except OverflowError:
+        raise ctx.error(node, "a number too large to mean anything in metres") from None
     if not math.isfinite(x):
         raise ctx.error(node, f"must be finite, got {value}")
     if positive and x <= 0.0:
         raise ctx.error(node, f"must be > 0, got {value}")
+    if abs(x) > MAX_COORDINATE_M:
+        raise ctx.error(
+            node,
+            f"{value:g} is beyond the {MAX_COORDINATE_M:g} m a world may span (docs/worlds.md)",
+        )
     return x
 
 
@@ -135,15 +225,82 @@ def _parse_box(node: yaml.Node, ctx: _Ctx) -> list[Obstacle]:
     ]
 
 
+def _unit(node: yaml.Node, ctx: _Ctx) -> Vec3:
+    x, y, z = _vec3(node, ctx)
+    norm = math.sqrt(x * x + y * y + z * z)
+    if norm < 1e-9:
+        raise ctx.error(node, "an axis needs a direction, got the zero vector")
+    if abs(x) < 1e-12 and abs(y) < 1e-12 and z > 0:
+        return (0.0, 0.0, 1.0)
+    return (x / norm, y / norm, z / norm)
+
+
 def _parse_cylinder(node: yaml.Node, ctx: _Ctx) -> list[Obstacle]:
-    e = _mapping(node, ctx, ("center", "radius", "height"), ("center", "radius", "height"))
+    e = _mapping(node, ctx, ("center", "radius", "height", "axis"), ("center", "radius", "height"))
+    axis = _unit(e["axis"][1], ctx.at("axis")) if "axis" in e else (0.0, 0.0, 1.0)
     return [
         Cylinder(
             _vec3(e["center"][1], ctx.at("center")),
             _number(e["radius"][1], ctx.at("radius"), positive=True),
             _number(e["height"][1], ctx.at("height"), positive=True),
+            axis,
         )
     ]
+
+
+def _index_rows(node: yaml.Node, ctx: _Ctx) -> np.ndarray:
+    rows = []
+    for i, row in enumerate(_sequence(node, ctx)):
+        items = _sequence(row, ctx.at(i))
+        if len(items) != 3:
+            raise ctx.at(i).error(row, f"a face is 3 vertex indices, got {len(items)}")
+        values = [_scalar(n, ctx.at(i)) for n in items]
+        if not all(isinstance(v, int) and not isinstance(v, bool) for v in values):
+            raise ctx.at(i).error(row, "vertex indices must be integers")
+        rows.append(values)
+    return np.asarray(rows, dtype=np.int64).reshape(-1, 3)
+
+
+def _parse_mesh(node: yaml.Node, ctx: _Ctx) -> list[Obstacle]:
+    """A ``meshes:`` entry: ``file`` (PLY/OBJ/STL, relative to the world file) or inline
+    ``vertices`` and ``faces``, placed by ``position`` (m) and ``rpy`` (degrees) and ``scale``."""
+    keys = ("file", "vertices", "faces", "position", "rpy", "scale")
+    e = _mapping(node, ctx, keys)
+    if ("file" in e) == ("vertices" in e or "faces" in e):
+        raise ctx.error(node, "a mesh needs either file: or both vertices: and faces:")
+    if "file" in e:
+        rel = _string(e["file"][1], ctx.at("file"))
+        path = Path(rel) if ctx.base_dir is None else ctx.base_dir / rel
+        try:
+            vertices, triangles = read_mesh_file(path)
+        except WorldError as err:
+            raise ctx.at("file").error(e["file"][1], str(err)) from None
+        label = rel
+    else:
+        if "faces" not in e or "vertices" not in e:
+            raise ctx.error(node, "an inline mesh needs both vertices: and faces:")
+        vctx = ctx.at("vertices")
+        vertices = np.asarray(
+            [_vec3(n, vctx.at(i)) for i, n in enumerate(_sequence(e["vertices"][1], vctx))]
+        ).reshape(-1, 3)
+        triangles = _index_rows(e["faces"][1], ctx.at("faces"))
+        try:
+            check_mesh(vertices, triangles, "the inline mesh")
+        except WorldError as err:
+            raise ctx.error(node, str(err)) from None
+        label = ctx.where
+    position = _vec3(e["position"][1], ctx.at("position")) if "position" in e else (0.0, 0.0, 0.0)
+    rpy = _vec3(e["rpy"][1], ctx.at("rpy")) if "rpy" in e else (0.0, 0.0, 0.0)
+    scale = _number(e["scale"][1], ctx.at("scale"), positive=True) if "scale" in e else 1.0
+    T = pose_matrix(position, rpy)
+    placed = (vertices * scale) @ T[:3, :3].T + T[:3, 3]
+    try:
+        check_mesh(placed, triangles, label)
+    except WorldError as err:
+        raise ctx.error(node, str(err)) from None
+    if np.linalg.det(T[:3, :3]) < 0:  # pragma: no cover - rpy is always a proper rotation
+        triangles = triangles[:, ::-1]
+    return [MeshSolid(placed, triangles.astype(np.int32), label)]
 
 
 def _parse_pyramid(node: yaml.Node, ctx: _Ctx) -> list[Obstacle]:
@@ -174,6 +331,7 @@ _PARSERS: dict[str, Callable[[yaml.Node, _Ctx], list[Obstacle]]] = {
     "cylinders": _parse_cylinder,
     "pyramids": _parse_pyramid,
     "shapes": _parse_shape,
+    "meshes": _parse_mesh,
 }
 
 
@@ -181,21 +339,24 @@ def _describe(obstacle: Obstacle) -> str:
     return type(obstacle).__name__.lower()
 
 
-def parse_world(text: str, source: str = "<string>") -> World:
-    """The world described by the YAML ``text``; ``source`` names it in error messages.
+def parse_world(text: str, source: str = "<string>", base_dir: Path | None = None) -> World:
+    """The world described by the YAML ``text``; ``source`` names it in error messages and
+    ``base_dir`` is where relative mesh files are looked for (the world file's folder).
 
     Raises:
         WorldError: with ``source``, the line and the reason for the first problem found.
     """
-    root_ctx = _Ctx(source, "")
+    root_ctx = _Ctx(source, "", base_dir)
     try:
-        root = yaml.compose(text, Loader=yaml.SafeLoader)
+        root = yaml.compose(text, Loader=_WorldLoader)
     except yaml.MarkedYAMLError as err:
         mark = err.problem_mark or err.context_mark
         line = f":{mark.line + 1}" if mark is not None else ""
         raise WorldError(f"{source}{line}: not valid YAML: {err.problem or err}") from err
     except yaml.YAMLError as err:
         raise WorldError(f"{source}: not valid YAML: {err}") from err
+    except RecursionError:
+        raise WorldError(f"{source}: nested too deeply to be a world file") from None
     if root is None:
         raise WorldError(
             f"{source}: the file is empty; a world needs at least {', '.join(_REQUIRED_TOP)}"
@@ -220,6 +381,16 @@ def parse_world(text: str, source: str = "<string>") -> World:
             parts = parse(item, root_ctx.at(key).at(i))
             obstacles.extend(parts)
             labels.extend([f"{key}[{i}] (line {item.start_mark.line + 1})"] * len(parts))
+            if len(obstacles) > MAX_OBSTACLES:
+                raise root_ctx.at(key).error(
+                    item, f"more than {MAX_OBSTACLES} obstacles; use a mesh for that much detail"
+                )
+    triangles = sum(len(o.triangles) for o in obstacles if isinstance(o, MeshSolid))
+    if triangles > MAX_MESH_TRIANGLES:
+        raise root_ctx.at("meshes").error(
+            top["meshes"][1],
+            f"{triangles:,} triangles in all, over the limit of {MAX_MESH_TRIANGLES:,}",
+        )
 
     spawn_node = top["spawn"][1]
     spawn = _vec3(spawn_node, root_ctx.at("spawn"))
@@ -227,6 +398,8 @@ def parse_world(text: str, source: str = "<string>") -> World:
     wp_nodes = _sequence(top["waypoints"][1], wp_ctx)
     if not wp_nodes:
         raise wp_ctx.error(top["waypoints"][1], "a world needs at least one waypoint (the goal)")
+    if len(wp_nodes) > MAX_WAYPOINTS:
+        raise wp_ctx.error(top["waypoints"][1], f"more than {MAX_WAYPOINTS} waypoints")
     waypoints = tuple(_vec3(n, wp_ctx.at(i)) for i, n in enumerate(wp_nodes))
 
     world = World(
@@ -327,7 +500,7 @@ def load_world_file(path: str | os.PathLike[str]) -> World:
         raise WorldError(f"{p}: no such world file") from err
     except (OSError, UnicodeDecodeError) as err:
         raise WorldError(f"{p}: cannot read the world file: {err}") from err
-    return parse_world(text, source=str(p))
+    return parse_world(text, source=str(p), base_dir=p.parent)
 
 
 def _bundled_dir() -> Any:
@@ -360,7 +533,9 @@ def load_world(name_or_path: str | os.PathLike[str]) -> World:
             f"unknown world {s!r}; bundled worlds: {', '.join(bundled_worlds())} "
             "(or give the path of a .yaml world file)"
         )
-    return parse_world(entry.read_text(encoding="utf-8"), source=f"{s}.yaml")
+    return parse_world(
+        entry.read_text(encoding="utf-8"), source=f"{s}.yaml", base_dir=Path(str(entry)).parent
+    )
 
 
 # --- writing -------------------------------------------------------------------------------
@@ -405,7 +580,7 @@ def format_world_yaml(
         if key in comments:
             lines.extend(f"# {c}" for c in comments[key].splitlines())
         value = doc[key]
-        if key in ("boxes", "cylinders", "pyramids", "shapes", "waypoints"):
+        if key in ("boxes", "cylinders", "pyramids", "shapes", "meshes", "waypoints"):
             lines.append(f"{key}:")
             lines.extend(f"  - {_flow(item)}" for item in value)
         else:
@@ -413,8 +588,12 @@ def format_world_yaml(
     return "\n".join(lines) + "\n"
 
 
-def world_document(world: World) -> dict[str, Any]:
-    """The dict form of ``world`` (primitives only: named shapes were expanded on loading)."""
+def world_document(world: World, mesh_files: list[str] | None = None) -> dict[str, Any]:
+    """The dict form of ``world`` (primitives only: named shapes were expanded on loading).
+
+    Meshes are referenced by ``mesh_files`` (one name per mesh, relative to the world file)
+    when given, else written inline.
+    """
     doc: dict[str, Any] = {"name": world.name}
     if world.floor_size is not None:
         doc["floor"] = {"size": list(world.floor_size)}
@@ -427,13 +606,23 @@ def world_document(world: World) -> dict[str, Any]:
         ]
     if cylinders:
         doc["cylinders"] = [
-            {"center": list(c.center), "radius": c.radius, "height": c.height} for c in cylinders
+            {"center": list(c.center), "radius": c.radius, "height": c.height}
+            | ({} if c.vertical else {"axis": list(c.axis)})
+            for c in cylinders
         ]
     if pyramids:
         doc["pyramids"] = [
             {"center": list(p.center), "base": p.base, "height": p.height, "yaw": p.yaw_deg}
             for p in pyramids
         ]
+    meshes = [o for o in world.obstacles if isinstance(o, MeshSolid)]
+    if meshes:
+        if mesh_files is not None:
+            doc["meshes"] = [{"file": name} for name in mesh_files]
+        else:
+            doc["meshes"] = [
+                {"vertices": m.vertices.tolist(), "faces": m.triangles.tolist()} for m in meshes
+            ]
     doc["spawn"] = list(world.spawn)
     doc["waypoints"] = [list(w) for w in world.waypoints]
     return doc
@@ -448,9 +637,31 @@ def dump_world(world: World) -> str:
     return format_world_yaml(world_document(world))
 
 
-def save_world(world: World, path: str | os.PathLike[str]) -> None:
-    """Write ``world`` to ``path`` via a temporary file, so a failure leaves no half file."""
+def mesh_file_names(world: World, path: str | os.PathLike[str]) -> list[str]:
+    """The names ``save_world`` gives the meshes of ``world`` beside the world file ``path``:
+    ``tunnel.ply`` for one mesh, ``tunnel.mesh-0.ply`` … for several."""
+    stem = Path(path).stem
+    n = sum(isinstance(o, MeshSolid) for o in world.obstacles)
+    return [f"{stem}.ply"] if n == 1 else [f"{stem}.mesh-{i}.ply" for i in range(n)]
+
+
+def save_world(world: World, path: str | os.PathLike[str], header: str = "") -> list[Path]:
+    """Write ``world`` to ``path`` and its meshes as binary PLY files beside it; returns every
+    file written. Each goes through a temporary file, so a failure leaves no half file."""
     p = Path(path)
+    names = mesh_file_names(world, p)
+    meshes = [o for o in world.obstacles if isinstance(o, MeshSolid)]
+    written = []
+    for name, mesh in zip(names, meshes, strict=True):
+        write_mesh_file(p.parent / name, mesh.vertices, mesh.triangles)
+        written.append(p.parent / name)
     tmp = p.with_name(p.name + ".tmp")
-    tmp.write_text(dump_world(world), encoding="utf-8")
-    tmp.replace(p)
+    try:
+        tmp.write_text(
+            format_world_yaml(world_document(world, names if meshes else None), header=header),
+            encoding="utf-8",
+        )
+        tmp.replace(p)
+    finally:
+        tmp.unlink(missing_ok=True)
+    return [*written, p]
