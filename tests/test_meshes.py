@@ -71,7 +71,7 @@ def test_a_horizontal_pipe_is_seen_where_it_lies(backend: str) -> None:
 
 def test_cylinder_distance_along_any_axis_is_exact() -> None:
     axis = np.array([1.0, 1.0, 0.0]) / math.sqrt(2.0)
-    cyl = Cylinder((0.0, 0.0, 2.0), 0.5, 4.0, axis=tuple(axis))  # type: ignore[arg-type]
+    cyl = Cylinder((0.0, 0.0, 2.0), 0.5, 4.0, axis=(axis[0], axis[1], axis[2]))
     across = np.array([-1.0, 1.0, 0.0]) / math.sqrt(2.0)
     points = np.array(
         [
@@ -186,11 +186,15 @@ BAD_MESHES = {
         "no triangles",
     ),
     "nan": (
-        lambda p: write_mesh_file(p, [[0, 0, 0], [1, 0, math.nan], [0, 1, 0]], [[0, 1, 2]]),
+        lambda p: write_mesh_file(
+            p, np.array([[0, 0, 0], [1, 0, math.nan], [0, 1, 0]]), np.array([[0, 1, 2]])
+        ),
         "non-finite",
     ),
     "huge": (
-        lambda p: write_mesh_file(p, [[0, 0, 0], [1e7, 0, 0], [0, 1, 0]], [[0, 1, 2]]),
+        lambda p: write_mesh_file(
+            p, np.array([[0, 0, 0], [1e7, 0, 0], [0, 1, 0]]), np.array([[0, 1, 2]])
+        ),
         "beyond the 1000 m",
     ),
     "too-many-faces": (_huge_ply, "over the limit"),
