@@ -181,6 +181,7 @@ def evaluate(
     progress: Callable[[str, int, int], None] | None = None,
     collision_free: bool = False,
     waypoint_clearance_m: float = DEFAULT_CLEARANCE_M,
+    groups: Sequence[str] | None = None,
 ) -> dict[str, Any]:
     """Fly ``episodes`` episodes through each world; the report (the ``--json`` content).
 
@@ -192,6 +193,8 @@ def evaluate(
     With ``record``, the first episode of each world is recorded (see ``record_path_for``).
     With ``plot_dir``, a top view per world with every episode's trajectory is written there.
     ``cloud_every`` sets the recording's LiDAR rate (``rerun_log.DEFAULT_CLOUD_EVERY``).
+    ``groups`` names a group per world (a suite's kind and difficulty, ``rmfcli.suites``); the
+    report then also sums the episodes of each group under ``"groups"``.
 
     Returns:
         ``{"controller", "task", "waypoint_set", "waypoint_clearance_m", "episodes", "seed",
@@ -295,4 +298,15 @@ def evaluate(
     overall = world_summary(everything)
     overall.pop("waypoints_total")
     report["overall"] = overall
+    if groups is not None:
+        if len(groups) != len(worlds):
+            raise ValueError(f"{len(groups)} groups for {len(worlds)} worlds")
+        by_group: dict[str, list[FlightResult]] = {}
+        for i, group in enumerate(groups):  # ``everything`` holds each world's episodes in turn
+            by_group.setdefault(group, []).extend(everything[i * episodes : (i + 1) * episodes])
+        report["groups"] = {}
+        for group, runs in by_group.items():
+            summary = world_summary(runs)
+            summary.pop("waypoints_total")
+            report["groups"][group] = summary
     return report

@@ -22,8 +22,8 @@ def _positive(ctx: click.Context, param: click.Parameter, value: int | None) -> 
     "--stage",
     default="1",
     show_default=True,
-    type=click.Choice(["1", "2", "3", "4", "all"]),
-    help="Obstacle-avoidance stage; `all` runs 1→4 carrying the weights over.",
+    type=click.Choice(["1", "2", "3", "4", "5", "all"]),
+    help="Obstacle-avoidance stage (5: confined space); `all` runs 1→5 carrying the weights over.",
 )
 @click.option(
     "--controller",
@@ -141,7 +141,7 @@ def train(
             raise ConfigError(
                 "--session is for --controller tracking; use --stage for obstacle avoidance"
             )
-        stages: tuple[int, ...] = (1, 2, 3, 4) if stage == "all" else (int(stage),)
+        stages: tuple[int, ...] = (1, 2, 3, 4, 5) if stage == "all" else (int(stage),)
     else:
         stages = (1, 2) if session in (None, "all") else (int(session),)
     from dataclasses import replace

@@ -89,6 +89,23 @@ class RewardScale:
 
 
 @dataclass(frozen=True)
+class ConfinedConfig:
+    """What the confined-space stage (5) adds: the privileged expert and domain randomisation.
+
+    Attributes:
+        privileged_expert: learn from the expert that knows the world (a shortest path on a
+            voxel grid followed by a tracking law) instead of the vortex field.
+        lidar_noise: ``LidarNoise`` fields for this stage (over ``TrainConfig.lidar_noise``).
+        randomisation: ``Randomisation`` fields (force disturbance, action latency, LiDAR
+            mounting) for this stage.
+    """
+
+    privileged_expert: bool = True
+    lidar_noise: dict[str, float] = field(default_factory=dict)
+    randomisation: dict[str, float] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
 class TrainConfig:
     """A whole training run.
 
@@ -123,9 +140,10 @@ class TrainConfig:
     algo: AlgoConfig = field(default_factory=AlgoConfig)
     expert: ExpertConfig = field(default_factory=ExpertConfig)
     reward_scale: RewardScale = field(default_factory=RewardScale)
+    confined: ConfinedConfig = field(default_factory=ConfinedConfig)
 
     def __post_init__(self) -> None:
-        valid = (1, 2, 3, 4) if self.controller == "oa" else (1, 2)
+        valid = (1, 2, 3, 4, 5) if self.controller == "oa" else (1, 2)
         word = "stage" if self.controller == "oa" else "session"
         for s in self.stages:
             if s not in valid:
@@ -176,7 +194,12 @@ def _build(cls: type, data: dict[str, Any], where: str) -> Any:
 def config_from_dict(data: dict[str, Any]) -> TrainConfig:
     """The inverse of ``TrainConfig.to_dict``; unknown keys (nested too) are refused."""
     data = dict(data)
-    sections = {"algo": AlgoConfig, "expert": ExpertConfig, "reward_scale": RewardScale}
+    sections = {
+        "algo": AlgoConfig,
+        "expert": ExpertConfig,
+        "reward_scale": RewardScale,
+        "confined": ConfinedConfig,
+    }
     for key, cls in sections.items():
         if key in data:
             section = dict(data[key] or {})
@@ -191,6 +214,22 @@ def config_from_dict(data: dict[str, Any]) -> TrainConfig:
         }
     cfg: TrainConfig = _build(TrainConfig, data, "the config")
     return cfg
+
+
+# The randomisation a real flight needs (issue 10; docs/training.md measures each part): the
+# noise the shipped policy is checked against, a push of up to 0.3 N (6 % of the weight) that
+# wanders, up to one decision of latency, the LiDAR up to 3 cm and 2° off its nominal mount.
+DEFAULT_CONFINED = ConfinedConfig(
+    privileged_expert=True,
+    lidar_noise={"range_std_m": 0.02, "dropout_prob": 0.05, "spurious_prob": 0.0002},
+    randomisation={
+        "force_max_n": 0.3,
+        "force_walk_n": 0.02,
+        "latency_max": 1.0,
+        "mount_offset_max_m": 0.03,
+        "mount_tilt_max_deg": 2.0,
+    },
+)
 
 
 def preset_config(
@@ -221,15 +260,21 @@ def preset_config(
             expert=ExpertConfig(demo_steps=0, bc_epochs=0, critic_warmup_updates=0),
             reward_scale=RewardScale(dense=1.0, goal=1.0, collision=1.0),
             keep_buffer=False,
+            # The thesis learns from nothing but its reward, in confined space too.
+            confined=ConfinedConfig(privileged_expert=False),
         )
     elif preset == "default":
         budget = (
-            {1: 20_000, 2: 30_000, 3: 30_000, 4: 30_000}
+            {1: 20_000, 2: 30_000, 3: 30_000, 4: 30_000, 5: 60_000}
             if controller == "oa"
             else {1: 20_000, 2: 20_000}
         )
         base = TrainConfig(
-            preset="default", controller=controller, stages=stages, steps_per_stage=budget
+            preset="default",
+            controller=controller,
+            stages=stages,
+            steps_per_stage=budget,
+            confined=DEFAULT_CONFINED,
         )
     else:
         raise ConfigError(f"unknown preset {preset!r}; presets are default, thesis")

@@ -26,13 +26,21 @@ def env_config(cfg: TrainConfig, stage: int) -> EnvConfig:
         dense_scale=s.dense,
     )
     from rmfcli.sim.lidar import LidarNoise
+    from rmfcli.sim.randomisation import Randomisation
 
+    confined = cfg.controller == "oa" and get_stage(stage).confined
+    noise = {**cfg.lidar_noise, **(cfg.confined.lidar_noise if confined else {})}
+    randomisation = cfg.confined.randomisation if confined else {}
     return EnvConfig(
         task=cfg.controller,
         stage=stage,
         lidar_profile=cfg.lidar_profile,
-        lidar_noise=LidarNoise(**cfg.lidar_noise),
+        lidar_noise=LidarNoise(**noise),
         reward=reward,
+        randomisation=Randomisation(**randomisation),
+        # The vortex field cannot fly what it cannot see; confined worlds are taught by the
+        # expert that knows them (rmfcli.sim.planner), through labels (td3_expert).
+        privileged_expert=confined and cfg.confined.privileged_expert,
     )
 
 
@@ -57,7 +65,8 @@ def make_vec_env(env_cfg: EnvConfig, num_envs: int, seed: int) -> Any:
 
 def make_expert(cfg: TrainConfig, env_cfg: EnvConfig) -> Any:
     """The non-learned expert on this controller's observation: the vortex field for obstacle
-    avoidance (the classic field would teach the policy to stall at its local minima)."""
+    avoidance (the classic field would teach the policy to stall at its local minima); None
+    where the environments' privileged expert labels the states instead."""
     from rmfcli.controllers import (
         VORTEX_FIELD,
         GoalSeekingController,
@@ -65,6 +74,8 @@ def make_expert(cfg: TrainConfig, env_cfg: EnvConfig) -> Any:
         baseline_gains,
     )
 
+    if env_cfg.privileged_expert:
+        return None
     if cfg.controller == "oa":
         return PotentialFieldController(env_cfg.features, baseline_gains(VORTEX_FIELD))
     return GoalSeekingController()
@@ -89,7 +100,7 @@ def make_model(cfg: TrainConfig, env_cfg: EnvConfig, venv: Any, expert: Any) -> 
     from stable_baselines3 import DDPG
     from stable_baselines3.common.noise import NormalActionNoise, VectorizedActionNoise
 
-    from rmfcli.rl.td3_expert import ExpertRegularizedTD3
+    from rmfcli.rl.td3_expert import ExpertRegularizedTD3, LabelledReplayBuffer
 
     a = cfg.algo
     noise: Any = NormalActionNoise(np.zeros(3), np.full(3, a.action_noise_std))
@@ -116,6 +127,7 @@ def make_model(cfg: TrainConfig, env_cfg: EnvConfig, venv: Any, expert: Any) -> 
         "MlpPolicy",
         venv,
         n_steps=a.n_steps,
+        replay_buffer_class=LabelledReplayBuffer if a.n_steps == 1 else None,
         policy_delay=a.policy_delay,
         target_policy_noise=a.target_policy_noise,
         expert=expert,

@@ -127,18 +127,27 @@ def _init_from_policy(model: Any, policy: Any, path: Path | None) -> None:
         model.actor.features_extractor.inv_scale.copy_(policy.module.normalizer.inv_scale)
 
 
+def expert_actions(venv: Any, expert: Any, obs: np.ndarray) -> np.ndarray:
+    """(n_envs, 3) the expert's actions now: a function of the observation, or — ``expert`` None —
+    the privileged expert inside each environment, which knows its world."""
+    if expert is not None:
+        return np.asarray(expert(obs), dtype=np.float32)
+    return np.stack(venv.env_method("expert_action")).astype(np.float32)
+
+
 def collect_demonstrations(
     venv: Any, model: Any, expert: Any, steps: int, noise_std: float, rng: np.random.Generator
-) -> np.ndarray:
+) -> tuple[np.ndarray, np.ndarray]:
     """Fly the expert (with noise on its actions) for ``steps`` transitions into the model's
-    replay buffer; returns the visited observations for behaviour cloning."""
+    replay buffer; returns the visited observations and the expert's noise-free actions there,
+    for behaviour cloning."""
     obs = venv.reset()
-    visited = []
+    visited, labels = [], []
     n = venv.num_envs
     for _ in range(max(1, steps // n)):
-        action = np.clip(expert(obs) + rng.normal(0.0, noise_std, (n, 3)), -1.0, 1.0).astype(
-            np.float32
-        )
+        clean = expert_actions(venv, expert, obs)
+        labels.append(clean)
+        action = np.clip(clean + rng.normal(0.0, noise_std, (n, 3)), -1.0, 1.0).astype(np.float32)
         next_obs, rewards, dones, infos = venv.step(action)
         real_next = next_obs.copy()
         for i, done in enumerate(dones):
@@ -147,19 +156,20 @@ def collect_demonstrations(
         model.replay_buffer.add(obs, real_next, action, rewards, dones, infos)
         visited.append(obs)
         obs = next_obs
-    return np.concatenate(visited)
+    return np.concatenate(visited), np.concatenate(labels)
 
 
 def behaviour_clone(
-    model: Any, expert: Any, observations: np.ndarray, epochs: int, seed: int
+    model: Any, actions: np.ndarray, observations: np.ndarray, epochs: int, seed: int
 ) -> float:
-    """Supervised regression of the actor onto the expert's (noise-free) actions; final MSE."""
+    """Supervised regression of the actor onto the expert's (noise-free) ``actions`` at
+    ``observations``; final MSE."""
     import torch
     from torch.nn import functional as F
 
     if epochs <= 0 or not len(observations):
         return float("nan")
-    targets = torch.as_tensor(expert(observations), dtype=torch.float32)
+    targets = torch.as_tensor(actions, dtype=torch.float32)
     obs = torch.as_tensor(observations, dtype=torch.float32)
     actor = model.actor
     optim = torch.optim.Adam(actor.parameters(), lr=1e-3)
@@ -275,11 +285,11 @@ def train(
             stage_start = int(model.num_timesteps)
             if cfg.expert.demo_steps > 0:
                 rng = np.random.default_rng(cfg.seed + 31 * stage)
-                visited = collect_demonstrations(
+                visited, labels = collect_demonstrations(
                     venv, model, expert, cfg.expert.demo_steps, cfg.expert.demo_noise_std, rng
                 )
                 mse = behaviour_clone(
-                    model, expert, visited, cfg.expert.bc_epochs, cfg.seed + stage
+                    model, labels, visited, cfg.expert.bc_epochs, cfg.seed + stage
                 )
                 log(
                     f"{word} {stage}: {len(visited)} expert transitions, behaviour cloning MSE {mse:.4f}"

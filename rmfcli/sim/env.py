@@ -26,6 +26,7 @@ from rmfcli.rewards import RewardParams, goal_reached, oa_reward, tracking_rewar
 from rmfcli.sim.lidar import BACKENDS, Lidar, LidarNoise
 from rmfcli.sim.lidar_profiles import get_profile
 from rmfcli.sim.physics import PhysicsWorld
+from rmfcli.sim.randomisation import NO_RANDOMISATION, EpisodeDraw, Randomisation
 from rmfcli.sim.stages import (
     FLOOR_SIZE_M,
     LOW_GOAL_FRACTION,
@@ -34,6 +35,7 @@ from rmfcli.sim.stages import (
     get_session,
     get_stage,
     random_layout,
+    random_leg,
     random_spawn_goal,
 )
 from rmfcli.sim.vehicle import AccelerationController, VehicleParams
@@ -67,6 +69,10 @@ class EnvConfig:
         reward: overrides the stage's reward parameters when given.
         spawn_jitter_m: uniform jitter of a world's spawn per episode, metres (evaluation).
         accel_limit_mps2: |a| per axis, m/s² (a_max of §7.1).
+        randomisation: force disturbance, action latency, LiDAR mounting (off by default).
+        privileged_expert: label every step with the action of the expert that knows the
+            world (``rmfcli.sim.planner``), as ``info["expert_action"]`` — for training only;
+            the observation never holds it.
     """
 
     task: Task = "oa"
@@ -84,6 +90,8 @@ class EnvConfig:
     reward: RewardParams | None = None
     spawn_jitter_m: float = 0.0
     accel_limit_mps2: float = 1.0
+    randomisation: Randomisation = field(default_factory=Randomisation)
+    privileged_expert: bool = False
 
     def __post_init__(self) -> None:
         if self.task not in ("oa", "tracking"):
@@ -124,6 +132,7 @@ class EnvConfig:
         data = dict(data)
         data["lidar_noise"] = LidarNoise(**data.get("lidar_noise", {}))
         data["features"] = FeatureParams(**data.get("features", {}))
+        data["randomisation"] = Randomisation(**data.get("randomisation", {}))
         if data.get("reward") is not None:
             reward = dict(data["reward"])
             for key in ("q", "r", "sigma_stack"):
@@ -151,6 +160,8 @@ class RmfEnv(gym.Env[npt.NDArray[np.float32], npt.NDArray[np.float32]]):
             kwargs["lidar_noise"] = LidarNoise(**kwargs["lidar_noise"])
         if isinstance(kwargs.get("features"), dict):
             kwargs["features"] = FeatureParams(**kwargs["features"])
+        if isinstance(kwargs.get("randomisation"), dict):
+            kwargs["randomisation"] = Randomisation(**kwargs["randomisation"])
         cfg = replace(config, **kwargs) if config is not None else EnvConfig(**kwargs)
         self.config = cfg
         if world_obj is None and cfg.world is not None:
@@ -160,9 +171,7 @@ class RmfEnv(gym.Env[npt.NDArray[np.float32], npt.NDArray[np.float32]]):
         self._fixed_world = world_obj
         # A world flight ends as a failure this far outside everything the world holds.
         self._world_bounds = (np.full(3, -np.inf), np.full(3, np.inf))
-        if world_obj is not None:
-            lo, hi = world_obj.extent()
-            self._world_bounds = (lo - WORLD_BOUNDS_MARGIN_M, hi + WORLD_BOUNDS_MARGIN_M)
+        self._confined = world_obj is None and cfg.task == "oa" and get_stage(cfg.stage).confined
         if world_obj is not None and len(world_obj.waypoints) == 0:
             raise ConfigError(f"world {world_obj.name!r} has no waypoints to fly")
 
@@ -205,6 +214,10 @@ class RmfEnv(gym.Env[npt.NDArray[np.float32], npt.NDArray[np.float32]]):
         self._max_steps = 1
         self._ranges = np.zeros(self.lidar.profile.rays, dtype=np.float32)
         self._s_pc = np.zeros(cfg.features.size, dtype=np.float32)
+        self._draw: EpisodeDraw = NO_RANDOMISATION
+        self._previous_action = (0.0, 0.0, 0.0)
+        self._grid: Any = None  # the privileged expert's passage grid of the current world
+        self._expert: Any = None
 
     # ------------------------------------------------------------------------------ world
     def _set_world(self, world: World) -> None:
@@ -212,6 +225,13 @@ class RmfEnv(gym.Env[npt.NDArray[np.float32], npt.NDArray[np.float32]]):
         self._physics.set_world(world)
         self.lidar.set_world(world)
         self.world = world
+        if self._fixed_world is not None or self._confined:
+            lo, hi = world.extent()
+            self._world_bounds = (lo - WORLD_BOUNDS_MARGIN_M, hi + WORLD_BOUNDS_MARGIN_M)
+        if self.config.privileged_expert:
+            from rmfcli.sim.planner import PassageGrid
+
+            self._grid = PassageGrid.build(world)
 
     @property
     def waypoints(self) -> npt.NDArray[np.float64]:
@@ -250,8 +270,12 @@ class RmfEnv(gym.Env[npt.NDArray[np.float32], npt.NDArray[np.float32]]):
                 self._set_world(random_layout(spec, rng))
                 self._steps_since_shuffle = 0
                 self._needs_shuffle = False
-            low_goals = LOW_GOAL_FRACTION if (cfg.task == "oa" and cfg.stage == 1) else 0.0
-            spawn, goal = random_spawn_goal(self.world, self._delta_max_m, rng, low_goals)  # type: ignore[arg-type]
+            assert self.world is not None
+            if self._confined:
+                spawn, goal = random_leg(self.world, rng)
+            else:
+                low_goals = LOW_GOAL_FRACTION if (cfg.task == "oa" and cfg.stage == 1) else 0.0
+                spawn, goal = random_spawn_goal(self.world, self._delta_max_m, rng, low_goals)
             self._waypoints = goal[None, :]
             time_limit_s = cfg.episode_s
         self._max_steps = max(1, round(time_limit_s * cfg.decision_hz))
@@ -260,6 +284,15 @@ class RmfEnv(gym.Env[npt.NDArray[np.float32], npt.NDArray[np.float32]]):
         self._elapsed_steps = 0
         self._physics.reset_rmf(spawn)
         self._controller.yaw_rad = 0.0
+        randomisation = cfg.randomisation
+        self._draw = (
+            randomisation.draw(rng, self._substeps) if randomisation.enabled else NO_RANDOMISATION
+        )
+        self._previous_action = (0.0, 0.0, 0.0)
+        if cfg.privileged_expert:
+            from rmfcli.sim.planner import PrivilegedExpert
+
+            self._expert = PrivilegedExpert(self._grid, self._waypoints)
         state = self._physics.state()
         self._scan(state.position, state.rotation_world_body)
         return self._observation(state.position, state.velocity), self._info(state, False, False)
@@ -270,7 +303,16 @@ class RmfEnv(gym.Env[npt.NDArray[np.float32], npt.NDArray[np.float32]]):
         a = np.clip(np.asarray(action, dtype=np.float64).reshape(3), -1.0, 1.0)
         accel_cmd = (float(a[0]), float(a[1]), float(a[2]))
         physics = self._physics
-        collision = physics.fly(self._controller, accel_cmd, self._substeps)
+        expert_action = self.expert_action() if self.config.privileged_expert else None
+        draw = self._draw
+        force = draw.force
+        # A delayed command: the previous one is held for the first part of the period.
+        held = min(draw.latency_substeps, self._substeps)
+        collision = held > 0 and physics.fly(self._controller, self._previous_action, held, force)
+        if not collision:
+            collision = physics.fly(self._controller, accel_cmd, self._substeps - held, force)
+        self._previous_action = accel_cmd
+        draw.wander(self.np_random)
         state = physics.state()
         if self.world is not None and self.world.floor_size is not None and state.position[2] < 0.0:
             collision = True
@@ -320,10 +362,26 @@ class RmfEnv(gym.Env[npt.NDArray[np.float32], npt.NDArray[np.float32]]):
         obs = self._observation(state.position, state.velocity)
         info = self._info(state, collision, reached)
         info["out_of_bounds"] = out_of_bounds
+        if expert_action is not None:
+            info["expert_action"] = expert_action
         return obs, float(reward), terminated, truncated, info
 
+    def expert_action(self) -> npt.NDArray[np.float32]:
+        """(3,) the privileged expert's action from the true state now, m/s², {w}.
+
+        Raises:
+            ConfigError: when the environment was made without ``privileged_expert``.
+        """
+        if self._expert is None:
+            raise ConfigError("this environment has no privileged expert (privileged_expert=False)")
+        state = self._physics.state()
+        return np.asarray(
+            self._expert.action(state.position, state.velocity, self._waypoint_index),
+            dtype=np.float32,
+        )
+
     def _out_of_bounds(self, position: npt.NDArray[np.float64]) -> bool:
-        if self._fixed_world is not None:
+        if self._fixed_world is not None or self._confined:
             lo, hi = self._world_bounds
             return bool(np.any(position < lo) or np.any(position > hi))
         half = 0.5 * FLOOR_SIZE_M + OUT_OF_BOUNDS_MARGIN_M
@@ -337,6 +395,10 @@ class RmfEnv(gym.Env[npt.NDArray[np.float32], npt.NDArray[np.float32]]):
 
     # ------------------------------------------------------------------------------ pieces
     def _scan(self, position: npt.NDArray[np.float64], rotation: npt.NDArray[np.float64]) -> None:
+        draw = self._draw
+        if draw is not NO_RANDOMISATION:  # the LiDAR where its (mis-)mounting puts it
+            position = position + rotation @ draw.lidar_offset_body_m
+            rotation = rotation @ draw.R_body_lidar
         self._ranges = self.lidar.scan(position, rotation, self.np_random)
         self._s_pc = self._features(self._ranges)
 

@@ -210,9 +210,11 @@ class PhysicsWorld:
         controller: AccelerationController,
         accel_cmd_world: tuple[float, float, float],
         steps: int,
+        disturbance_world_n: tuple[float, float, float] | None = None,
     ) -> bool:
         """Hold a commanded acceleration for ``steps`` physics steps with the controller in the
-        loop; True (and stop early) as soon as the RMF touches anything.
+        loop; True (and stop early) as soon as the RMF touches anything. ``disturbance_world_n``
+        is an extra force on the centre of mass, newtons, {w} (domain randomisation).
 
         The four rotor forces are applied as their resultant — the thrust through the centre of
         mass plus the torque — which is the same wrench on a rigid body in two calls instead of
@@ -238,6 +240,10 @@ class PhysicsWorld:
             ]
             pb.applyExternalForce(body, -1, force, pos, pb.WORLD_FRAME, physicsClientId=cid)
             pb.applyExternalTorque(body, -1, torque, pb.WORLD_FRAME, physicsClientId=cid)
+            if disturbance_world_n is not None:
+                pb.applyExternalForce(
+                    body, -1, disturbance_world_n, pos, pb.WORLD_FRAME, physicsClientId=cid
+                )
             pb.stepSimulation(physicsClientId=cid)
             if pb.getContactPoints(bodyA=body, physicsClientId=cid):
                 return True

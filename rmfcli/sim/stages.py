@@ -1,9 +1,15 @@
-"""The four randomised training stages (SPEC §6, thesis §6.7, Tables 7.1–7.2) and the tracking
+"""The randomised training stages (SPEC §6, thesis §6.7, Tables 7.1–7.2) and the tracking
 sessions (§7.4, Tables 7.4–7.5).
 
 A stage draws a new obstacle layout each epoch and a new spawn and goal each episode. Spawn and
 goal are never in contact with an obstacle (clear by ``SPAWN_CLEARANCE_M``) nor below the floor,
 and the goal lies within δ_max of the spawn.
+
+Stages 1–4 are the thesis'. Stage 5 (the project's, docs/training.md) is confined space: each
+epoch a generated tunnel, mine or shaft (``rmfcli.sim.generate``) of random difficulty, each
+episode one leg of its planner-like waypoints — from a waypoint to the next or the previous
+one, the way a mission flies them. World seeds of training stay below
+``TRAINING_WORLD_SEEDS``; the benchmark suites use seeds above it.
 """
 
 from __future__ import annotations
@@ -38,12 +44,14 @@ class StageSpec:
     """One curriculum stage: its layout, epochs and reward parameters.
 
     Attributes:
-        stage: 1…4.
+        stage: 1…5.
         epochs: epochs of 2,000 steps the thesis trained it for.
         delta_max_m: largest spawn-to-goal distance, metres.
         walls: whether the 20 × 20 m floor is walled in.
         shapes: the named shapes of one layout (re-shuffled every epoch).
         reward: the stage's reward parameters (Table 7.2).
+        confined: the layout is a generated confined world and episodes are its legs
+            (``delta_max_m`` is then the longest leg).
     """
 
     stage: int
@@ -52,6 +60,7 @@ class StageSpec:
     walls: bool
     shapes: tuple[str, ...]
     reward: RewardParams
+    confined: bool = False
 
 
 def _oa_reward(r: float, sigmas: tuple[float, float, float], delta_r: float) -> RewardParams:
@@ -72,7 +81,12 @@ STAGES: dict[int, StageSpec] = {
         ("u-block", "t-block", "t-block", "pyramid", "pyramid", "pillar", "pillar", "pillar"),
         _oa_reward(30.0, (0.18, 0.22, 0.18), 0.35),
     ),
+    5: StageSpec(5, 500, 12.0, False, (), _oa_reward(30.0, (0.18, 0.22, 0.18), 0.35), True),
 }
+# Training draws generated worlds with seeds below this; the benchmark suites use seeds above.
+TRAINING_WORLD_SEEDS = 1_000_000
+# Jitter of a leg's start around its waypoint, metres (kept ``SPAWN_CLEARANCE_M`` from rock).
+LEG_START_JITTER_M = 0.5
 
 _TRACKING_BASE = RewardParams(
     q=TRACKING_Q, r=TRACKING_R, r_goal=10.0, r_collision=10.0, delta_r_m=0.25, delta_v_mps=0.3
@@ -91,7 +105,7 @@ TRACKING_DELTA_MAX_M = 4.0
 
 def get_stage(stage: int) -> StageSpec:
     if stage not in STAGES:
-        raise ConfigError(f"unknown stage {stage!r}; stages are 1, 2, 3, 4")
+        raise ConfigError(f"unknown stage {stage!r}; stages are 1, 2, 3, 4, 5")
     return STAGES[stage]
 
 
@@ -119,7 +133,15 @@ def _footprint_radius_m(kind: str) -> float:
 
 
 def random_layout(spec: StageSpec, rng: np.random.Generator, max_tries: int = 2000) -> World:
-    """A new obstacle layout of ``spec``: shapes at random positions and yaws, kept apart."""
+    """A new obstacle layout of ``spec``: shapes at random positions and yaws, kept apart; for
+    the confined stage a generated world of a random kind, seed and difficulty."""
+    if spec.confined:
+        from rmfcli.sim.generate import KINDS, generate_world
+
+        kind = str(rng.choice(KINDS))
+        return generate_world(
+            kind, int(rng.integers(TRAINING_WORLD_SEEDS)), float(rng.uniform(0.0, 1.0))
+        )
     obstacles: list[Obstacle] = list(_walls()) if spec.walls else []
     placed: list[tuple[float, float, float]] = []
     margin = WALL_THICKNESS_M + 0.5
@@ -147,6 +169,18 @@ def random_layout(spec: StageSpec, rng: np.random.Generator, max_tries: int = 20
 def _free(points: np.ndarray, world: World) -> np.ndarray:
     d = signed_distance(points, world.obstacles, world.floor_size)
     return np.asarray(d >= SPAWN_CLEARANCE_M)
+
+
+def random_leg(world: World, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """A start near one of ``world``'s route points (its spawn, then its waypoints) and the next
+    or the previous one as the goal: one leg of the route, flown either way."""
+    route = np.vstack([np.asarray(world.spawn, dtype=np.float64), world.waypoint_array()])
+    i = int(rng.integers(len(route) - 1))
+    start, goal = (route[i], route[i + 1]) if rng.random() < 0.5 else (route[i + 1], route[i])
+    jitter = rng.uniform(-LEG_START_JITTER_M, LEG_START_JITTER_M, (64, 3))
+    candidates = np.vstack([start + jitter, start[None]])
+    free = np.flatnonzero(_free(candidates, world))
+    return candidates[free[0] if len(free) else -1].copy(), goal.copy()
 
 
 def random_spawn_goal(
