@@ -189,12 +189,12 @@ def mesh_distance(
     (p − closest)·n with n the nearest triangle's normal (faces wind counter-clockwise seen
     from free space), so a point in the rock behind a tunnel wall is negative.
     """
-    import open3d as o3d
-
     p = _as_points(points)
     out = np.zeros((len(p), len(meshes)))
-    if not len(p):
+    if not len(p) or not meshes:  # no Open3D import (a second) for worlds without meshes
         return out
+    import open3d as o3d
+
     query = o3d.core.Tensor.from_numpy(np.ascontiguousarray(p, dtype=np.float32))
     for j, mesh in enumerate(meshes):
         if not len(mesh.triangles):

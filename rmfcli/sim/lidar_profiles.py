@@ -72,6 +72,9 @@ class LidarProfile:
 PROFILES: dict[str, LidarProfile] = {
     "os1-64": LidarProfile("os1-64", 64, -22.5, 22.5, 200, 0.3, 20.0, 10.0),
     "puck-lite": LidarProfile("puck-lite", 16, -15.0, 15.0, 1800, 0.3, 100.0, 10.0),
+    # An Ouster OS0-class dome: ±45° sees a roof or a floor within a metre of the RMF that
+    # os1-64's ±22.5° band meets only ~1.3 m out. 64 × 200 rays: os1-64's cost (docs/worlds.md).
+    "os0-64": LidarProfile("os0-64", 64, -45.0, 45.0, 200, 0.3, 50.0, 10.0),
 }
 
 
