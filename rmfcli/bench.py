@@ -161,6 +161,45 @@ def bench_env(steps: int = 600) -> dict[str, Any]:
     return out
 
 
+def bench_confined(steps: int = 600) -> dict[str, Any]:
+    """Environment steps/s in a generated tunnel (seed 1, difficulty 0.5) on one core, per
+    LiDAR profile, random actions with resets; and the privileged expert's cost a step."""
+    from rmfcli.sim.env import RmfEnv
+    from rmfcli.sim.generate import generate_world
+
+    t0 = time.perf_counter()
+    world = generate_world("tunnel", 1, 0.5)
+    out: dict[str, Any] = {
+        "world": world.name,
+        "generate_s": time.perf_counter() - t0,
+        "triangles": int(sum(len(getattr(o, "triangles", ())) for o in world.obstacles)),
+    }
+    rng = np.random.default_rng(0)
+    actions = rng.uniform(-0.3, 0.3, (steps, 3)).astype(np.float32)
+    for name, kwargs in (
+        ("os1-64", {"lidar_profile": "os1-64"}),
+        ("os0-64", {"lidar_profile": "os0-64"}),
+        ("os1-64, privileged expert", {"lidar_profile": "os1-64", "privileged_expert": True}),
+    ):
+        t0 = time.perf_counter()
+        env = RmfEnv(world=world, **kwargs)
+        env.reset(seed=0)
+        setup = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        for a in actions:
+            _, _, term, trunc, _ = env.step(a)
+            if term or trunc:
+                env.reset()
+        wall = time.perf_counter() - t0
+        env.close()
+        out[name] = {
+            "steps_per_s": steps / wall,
+            "ms_per_step": 1e3 * wall / steps,
+            "setup_s": setup,
+        }
+    return out
+
+
 def bench_training(steps: int = 2000, num_envs: int = 2) -> dict[str, Any]:
     """Training steps/s (environments plus learner) of both presets, stage 1, on both cores:
     ``num_envs`` environment subprocesses and the learner in this process."""
@@ -204,6 +243,7 @@ def run_all(quick: bool = False) -> dict[str, Any]:
         "raycasting": bench_raycasting(repeats=max(4, int(20 * scale))),
         "features": bench_features(repeats=max(20, int(200 * scale))),
         "env": bench_env(steps=max(120, int(600 * scale))),
+        "confined": bench_confined(steps=max(120, int(600 * scale))),
         "training": bench_training(steps=max(400, int(3000 * scale))),
         "replay": bench_replay(repeats=max(20, int(200 * scale))),
     }
@@ -238,6 +278,22 @@ def _raycast_rows(rc: dict[str, Any]) -> list[str]:
     return rows
 
 
+def _confined_rows(cf: dict[str, Any] | None) -> list[str]:
+    if not cf:
+        return []
+    rows = [
+        f"| generating {cf['world']} ({cf['triangles']:,} triangles) | {cf['generate_s']:.2f} s | |"
+    ]
+    for name in ("os1-64", "os0-64", "os1-64, privileged expert"):
+        r = cf[name]
+        goal = "≥ 300" if name == "os1-64" else ""
+        rows.append(
+            f"| env steps/s, generated tunnel, {name} | {r['steps_per_s']:.0f} "
+            f"({r['ms_per_step']:.2f} ms/step; set-up {r['setup_s']:.2f} s) | {goal} |"
+        )
+    return rows
+
+
 def markdown(result: dict[str, Any]) -> str:
     rc, ft, env = result["raycasting"], result["features"], result["env"]
     eo, ep = env["open3d"], env["pybullet"]
@@ -261,6 +317,7 @@ def markdown(result: dict[str, Any]) -> str:
         f"| env steps/s, stage 4, os1-64, Open3D | {eo['steps_per_s']:.0f} ({eo['ms_per_step']:.2f} ms/step) | ≥ 300 |",
         f"| env steps/s, stage 4, os1-64, PyBullet rays | {ep['steps_per_s']:.0f} ({ep['ms_per_step']:.1f} ms/step) | |",
         f"| thesis (Gazebo + ROS) | ≈ {env['thesis_gazebo_steps_per_s']:.0f} steps/s | |",
+        *_confined_rows(result.get("confined")),
         "",
         "One ray thread each is what a training environment gets (two run side by side, one a "
         "core); every core each is what one flight (`evaluate`, `replay`) can use. Open3D's "

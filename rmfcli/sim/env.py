@@ -271,11 +271,12 @@ class RmfEnv(gym.Env[npt.NDArray[np.float32], npt.NDArray[np.float32]]):
                 self._steps_since_shuffle = 0
                 self._needs_shuffle = False
             assert self.world is not None
-            if self._confined:
+            if self._confined and self.world.waypoints:  # a generated world: one of its legs
                 spawn, goal = random_leg(self.world, rng)
             else:
                 low_goals = LOW_GOAL_FRACTION if (cfg.task == "oa" and cfg.stage == 1) else 0.0
-                spawn, goal = random_spawn_goal(self.world, self._delta_max_m, rng, low_goals)
+                delta_max = STAGES[4].delta_max_m if self._confined else self._delta_max_m
+                spawn, goal = random_spawn_goal(self.world, delta_max, rng, low_goals)
             self._waypoints = goal[None, :]
             time_limit_s = cfg.episode_s
         self._max_steps = max(1, round(time_limit_s * cfg.decision_hz))

@@ -7,6 +7,7 @@ process. Obstacles are rebuilt from a ``World`` record whenever it changes.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -29,25 +30,33 @@ class StaticBodies:
     re-shuffle (every epoch, every seeded reset) would grow the client without bound. A shape
     is therefore built in the obstacle's own frame and placed by the body's pose.
 
-    A triangle mesh (``MeshSolid``) is a static concave trimesh in {w} itself. Its shape cannot
-    be shared with another world's, so it is removed with its body — the one kind of shape a
-    re-shuffle (the confined-space stage draws a new mine every epoch) throws away.
+    A triangle mesh (``MeshSolid``) is a static concave trimesh in {w} itself; no other world
+    shares it. PyBullet will not reliably remove a used shape (``removeCollisionShape`` warns
+    "it is used" after its body is gone, and later removals fail), so leaving or entering a
+    world with meshes resets the whole client instead — the confined stage draws a new mine
+    every epoch — and ``on_reset`` rebuilds what else the client held (the RMF).
     """
 
-    def __init__(self, pb: Any, client: int) -> None:
+    def __init__(self, pb: Any, client: int, on_reset: Callable[[], None] | None = None) -> None:
         self._pb = pb
         self._client = client
+        self._on_reset = on_reset
         self.body_ids: list[int] = []
         self._shapes: dict[tuple[Any, ...], int] = {}
-        self._mesh_shapes: list[int] = []
+        self._holds_mesh = False
 
     def replace(self, world: World) -> None:
         pb, cid = self._pb, self._client
-        for body in self.body_ids:
-            pb.removeBody(body, physicsClientId=cid)
-        for shape in self._mesh_shapes:
-            pb.removeCollisionShape(shape, physicsClientId=cid)
-        self._mesh_shapes = []
+        has_mesh = any(isinstance(o, MeshSolid) for o in world.obstacles)
+        if has_mesh or self._holds_mesh:
+            pb.resetSimulation(physicsClientId=cid)
+            self._shapes.clear()
+            if self._on_reset is not None:
+                self._on_reset()
+        else:
+            for body in self.body_ids:
+                pb.removeBody(body, physicsClientId=cid)
+        self._holds_mesh = has_mesh
         obstacles: list[Obstacle] = list(world.obstacles)
         if world.floor_size is not None:
             obstacles.append(floor_box(world.floor_size))
@@ -71,7 +80,6 @@ class StaticBodies:
         )
         if shape < 0:
             raise RuntimeError(f"PyBullet refused the triangle mesh {mesh.name!r}")
-        self._mesh_shapes.append(shape)
         return shape
 
     def _shape(self, obstacle: Obstacle) -> int:
@@ -150,10 +158,15 @@ class PhysicsWorld:
         self.vehicle = vehicle
         self.dt_s = 1.0 / physics_hz
         self.client = pb.connect(pb.DIRECT)
+        self._static = StaticBodies(self._pb, self.client, on_reset=self._add_rmf)
+        self.world: World | None = None
+        self._add_rmf()
+
+    def _add_rmf(self) -> None:
+        """Gravity, the time step and the RMF's body: what a fresh (or reset) client needs."""
+        pb, vehicle = self._pb, self.vehicle
         pb.setGravity(0.0, 0.0, -GRAVITY_MPS2, physicsClientId=self.client)
         pb.setTimeStep(self.dt_s, physicsClientId=self.client)
-        self._static = StaticBodies(self._pb, self.client)
-        self.world: World | None = None
         half = [0.5 * s for s in vehicle.collision_size_m]
         shape = pb.createCollisionShape(pb.GEOM_BOX, halfExtents=half, physicsClientId=self.client)
         self.rmf_id = pb.createMultiBody(

@@ -85,6 +85,9 @@ STAGES: dict[int, StageSpec] = {
 }
 # Training draws generated worlds with seeds below this; the benchmark suites use seeds above.
 TRAINING_WORLD_SEEDS = 1_000_000
+# Part of the confined stage's epochs flown in a stage-4 layout instead, so that the open
+# fields of the thesis' worlds are not forgotten while confined space is learnt.
+OPEN_LAYOUT_FRACTION = 0.25
 # Jitter of a leg's start around its waypoint, metres (kept ``SPAWN_CLEARANCE_M`` from rock).
 LEG_START_JITTER_M = 0.5
 
@@ -138,6 +141,8 @@ def random_layout(spec: StageSpec, rng: np.random.Generator, max_tries: int = 20
     if spec.confined:
         from rmfcli.sim.generate import KINDS, generate_world
 
+        if rng.random() < OPEN_LAYOUT_FRACTION:
+            return replace(random_layout(STAGES[4], rng, max_tries), name="stage-5-open")
         kind = str(rng.choice(KINDS))
         return generate_world(
             kind, int(rng.integers(TRAINING_WORLD_SEEDS)), float(rng.uniform(0.0, 1.0))
