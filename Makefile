@@ -1,4 +1,6 @@
 # Two commands do all the set-up on a fresh machine: `make demo` and `make test`.
+# PYTHON: a Python 3.11 (pybullet has wheels up to 3.11 only). TORCH_INDEX_URL: where the CPU
+# build of torch comes from (see scripts/setup-venv.sh; README "Two commands").
 PYTHON ?= python3.11
 VENV   := .venv
 BIN    := $(VENV)/bin
@@ -7,12 +9,8 @@ STAMP  := $(VENV)/.installed
 .PHONY: demo test bench lint venv clean
 
 $(STAMP): pyproject.toml constraints.txt
-	@bash scripts/setup-system.sh
-	@test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
-	$(BIN)/pip install --quiet --upgrade pip
-	# torch first, from the local CPU wheel: any other version downloads gigabytes
-	$(BIN)/pip install --quiet torch==2.13.0
-	$(BIN)/pip install --quiet -c constraints.txt -e '.[dev]'
+	@PYTHON="$(PYTHON)" bash scripts/setup-system.sh
+	@PYTHON="$(PYTHON)" VENV="$(VENV)" bash scripts/setup-venv.sh
 	@touch $(STAMP)
 
 venv: $(STAMP)
@@ -26,8 +24,10 @@ test: $(STAMP)
 bench: $(STAMP)
 	$(BIN)/rmfcli bench --out docs/benchmarks.json --markdown docs/benchmarks.md
 
+# The code's standards (STYLE.md, habit 7); `.ci/run` runs this before the tests.
 lint: $(STAMP)
-	$(BIN)/ruff check rmfcli tests
+	$(BIN)/ruff check rmfcli tests scripts
+	$(BIN)/ruff format --check rmfcli tests scripts
 	$(BIN)/mypy
 
 clean:

@@ -9,6 +9,7 @@ code.
 from __future__ import annotations
 
 import functools
+import signal
 import sys
 from collections.abc import Callable
 from pathlib import Path
@@ -21,6 +22,20 @@ from rmfcli import __version__
 F = TypeVar("F", bound=Callable[..., Any])
 
 EXIT_USAGE = 2
+EXIT_INTERRUPTED = 130  # 128 + SIGINT, as a shell reports Ctrl-C
+EXIT_TERMINATED = 143  # 128 + SIGTERM
+
+
+class Terminated(KeyboardInterrupt):
+    """SIGTERM, raised where the program is, so that it unwinds as on Ctrl-C: every
+    ``finally`` runs and no ``.part`` output is left (``rmfcli.outputs.atomic_path``)."""
+
+
+def _on_sigterm(signum: int, frame: object) -> None:
+    # One is enough: a second SIGTERM during the clean-up would cut the clean-up short, so
+    # it is ignored (SIGKILL still stops the process at once).
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    raise Terminated
 
 
 def fail(message: str, code: int = EXIT_USAGE) -> None:
@@ -42,8 +57,10 @@ def user_errors(func: F) -> F:
             fail(str(err).splitlines()[0] if str(err) else type(err).__name__)
         except FileNotFoundError as err:
             fail(f"{err.filename or err}: no such file or directory")
+        except Terminated:
+            fail("terminated (SIGTERM)", code=EXIT_TERMINATED)
         except KeyboardInterrupt:
-            fail("interrupted", code=130)
+            fail("interrupted", code=EXIT_INTERRUPTED)
 
     return wrapper  # type: ignore[return-value]
 
@@ -63,14 +80,21 @@ class OneLineErrors(click.Group):
             fail(err.format_message().replace("\n", " ") + hint)
         except click.ClickException as err:
             fail(err.format_message(), code=err.exit_code)
-        except click.Abort:
+        except click.Abort as err:
+            # click turns a KeyboardInterrupt outside a command's body into Abort.
+            if isinstance(err.__context__, Terminated):
+                fail("terminated (SIGTERM)", code=EXIT_TERMINATED)
             fail("aborted", code=1)
 
 
 def output_file(*suffixes: str) -> Callable[[click.Context, click.Parameter, Any], Any]:
     """A click callback for an output file option: checked before any work is done — the
-    suffix (when ``suffixes`` are given) and that the folder it goes into exists — so that a
-    long run never ends by failing to write its result."""
+    suffix (when ``suffixes`` are given), that the folder it goes into exists and that it is
+    not an existing folder — so that a long run never ends by failing to write its result.
+
+    That no output overwrites an input or another output is checked by the command itself,
+    once every path is known (``rmfcli.outputs.check_distinct``).
+    """
 
     def check(ctx: click.Context, param: click.Parameter, value: Any) -> Any:
         if value is None:
@@ -80,6 +104,10 @@ def output_file(*suffixes: str) -> Callable[[click.Context, click.Parameter, Any
             raise click.BadParameter(f"{path} must end in {' or '.join(suffixes)}")
         if not (path.parent if str(path.parent) else Path(".")).is_dir():
             raise click.BadParameter(f"{path}: folder {path.parent} does not exist")
+        if path.is_dir():
+            raise click.BadParameter(
+                f"{path} is an existing folder; remove it or choose another output"
+            )
         return value
 
     return check
@@ -92,7 +120,9 @@ def cli() -> None:
 
 
 def main() -> None:
-    """Console entry point."""
+    """Console entry point. SIGTERM (a ``kill``, a job scheduler, ``timeout``) is handled as
+    Ctrl-C is: the command stops, removes what it had half written and exits with 143."""
+    signal.signal(signal.SIGTERM, _on_sigterm)
     cli(prog_name="rmfcli")
 
 

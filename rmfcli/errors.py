@@ -25,3 +25,7 @@ class BagError(RmfError):
 
 class PolicyError(RmfError):
     """A policy file cannot be loaded or does not fit the task."""
+
+
+class OutputError(RmfError):
+    """An output cannot be written, or would overwrite an input or another output."""

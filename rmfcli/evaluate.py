@@ -51,6 +51,12 @@ class ControllerSpec:
     features: FeatureParams = field(default_factory=FeatureParams)
     lidar_profile: str = "os1-64"
     decision_hz: int = 10
+    privileged: bool = False
+
+
+# Not a baseline: the expert that knows the world (rmfcli.sim.planner), flown to show what
+# the confined stage teaches — a ceiling, not a competitor (it reads no LiDAR at all).
+PRIVILEGED_EXPERT = "privileged-expert"
 
 
 def controller_spec(
@@ -80,6 +86,8 @@ def controller_spec(
         )
     if policy_path is None:
         name = str(baseline)
+        if name == PRIVILEGED_EXPERT:
+            return ControllerSpec(name, _no_controller, privileged=True)
         if name not in BASELINES:
             raise ConfigError(f"unknown controller {name!r}; known: {', '.join(BASELINES)}")
         features = replace(FeatureParams(), **(feature_overrides or {}))
@@ -110,6 +118,10 @@ def controller_spec(
         lidar_profile=str(meta.get("lidar_profile", "os1-64")),
         decision_hz=int(meta.get("decision_hz", 10)),
     )
+
+
+def _no_controller() -> Controller:
+    raise AssertionError("the privileged expert is read from the environment")
 
 
 def uses_collision_free_waypoints(spec: ControllerSpec, requested: bool) -> bool:
@@ -240,8 +252,9 @@ def evaluate(
             features=spec.features,
             lidar_profile=spec.lidar_profile,
             decision_hz=spec.decision_hz,
+            privileged_expert=spec.privileged,
         )
-        controller = spec.make()
+        controller = (lambda _obs, env=env: env.expert_action()) if spec.privileged else spec.make()
         reference = np.vstack([np.asarray(world.spawn)[None], world.waypoint_array()])
         runs: list[FlightResult] = []
         rows: list[dict[str, Any]] = []

@@ -145,22 +145,29 @@ def decode(
         The valid points (finite and not all zero), see ``DecodedCloud``.
 
     Raises:
-        BagError: a field missing from x, y, z, a field that does not fit, truncated data.
+        BagError: a field missing from x, y, z or with a count other than 1, a field that
+            does not fit, truncated data.
     """
-    names = {f.name for f in layout.fields}
-    missing = [c for c in "xyz" if c not in names]
+    # The first field of a name counts (as in _record_dtype, which skips repeated names).
+    off: dict[str, PointField] = {}
+    for f in layout.fields:
+        off.setdefault(f.name, f)
+    missing = [c for c in "xyz" if c not in off]
     if missing:
         raise BagError(
             f"PointCloud2 has no {'/'.join(missing)} field (it has: "
             f"{', '.join(f.name for f in layout.fields) or 'none'}); "
             "it is not a point cloud in metres"
         )
+    for c in "xyz":
+        if off[c].count != 1:
+            raise BagError(
+                f"PointCloud2 field {c!r} has count {off[c].count}; x, y and z must each hold "
+                "one number (count 1)"
+            )
     rec = _records(layout, data)
     total = rec.shape[0]
     x, y, z = rec["x"], rec["y"], rec["z"]
-    if x.ndim != 1:
-        raise BagError("PointCloud2 x/y/z fields must have count 1")
-    off = {f.name: f for f in layout.fields}
     fx, fy, fz = off["x"], off["y"], off["z"]
     if (
         total > 0  # numpy refuses a strided view into an empty buffer at a non-zero offset
@@ -180,9 +187,12 @@ def decode(
         ).copy()
     else:
         xyz = np.empty((total, 3), dtype=np.float32)
-        xyz[:, 0] = x
-        xyz[:, 1] = y
-        xyz[:, 2] = z
+        # float64 coordinates beyond float32's range become inf, which drops them below as
+        # not returns: nothing to warn about.
+        with np.errstate(over="ignore", invalid="ignore"):
+            xyz[:, 0] = x
+            xyz[:, 1] = y
+            xyz[:, 2] = z
     # One pass: ‖p‖² is finite only when every coordinate is, and 0 only at the origin (and
     # below 1e-19 m, where float32 squares underflow: no sensor reports such points).
     r2 = np.einsum("ij,ij->i", xyz, xyz)

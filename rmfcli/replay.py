@@ -306,7 +306,7 @@ class SorMasks:
         """Write the masks to ``cache_file`` when new ones were computed (atomically)."""
         if self.cache_file is None or self.sor is None or not self._new:
             return
-        from rmfcli.bags.output import atomic_path
+        from rmfcli.outputs import atomic_path
 
         index = np.asarray(sorted(self._masks), dtype=np.int64)
         width = max((len(self._clouds[i]) for i in index), default=0)

@@ -16,8 +16,9 @@ INTRO = """# Command-line reference
 Generated from the commands' own `--help` by `scripts/make_cli_doc.py`; regenerate it after
 changing an option. Every command exits 0 on success and 2 with one line on stderr
 (`rmfcli: error: …`) for bad input: a missing file, a bad option value, a corrupt bag, an
-unknown world, topic or profile, a policy trained on other features. Outputs are written to a
-temporary file and renamed, so a failed command never leaves half a file behind.
+unknown world, topic or profile, a policy trained on other features, an output that would
+overwrite an input or another output. Outputs are written to a temporary file and renamed, so a
+failed or stopped command (Ctrl-C: exit 130; SIGTERM: exit 143) never leaves half a file behind.
 """
 
 

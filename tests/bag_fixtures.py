@@ -195,3 +195,41 @@ def write_all(tmp: Path) -> dict[str, Path]:
         "ros2-mcap": write_mcap(tmp / "f2.mcap", "ros2"),
         "ros1-mcap": write_mcap(tmp / "f1.mcap", "ros1"),
     }
+
+
+def write_slow_ros1(path: Path, clouds: int = 40, points: int = 20_000) -> Path:
+    """A ROS 1 bag of ``clouds`` clouds of ``points`` random points each on /points and nothing
+    else: seconds of work for ``filter`` (a command to interrupt while it writes)."""
+    from rmfcli.bags._rosbags import write_ros1_bag
+
+    T = ros1_types().types
+    rng = np.random.default_rng(0)
+
+    def messages() -> Any:
+        for i in range(clouds):
+            ns = T0 + i * 100_000_000
+            layout, data = encode(rng.uniform(-10, 10, (points, 3)).astype(np.float32))
+            msg = T["sensor_msgs/msg/PointCloud2"](
+                header=T["std_msgs/msg/Header"](
+                    seq=i,
+                    stamp=T["builtin_interfaces/msg/Time"](sec=ns // 10**9, nanosec=ns % 10**9),
+                    frame_id="lidar",
+                ),
+                height=1,
+                width=layout.width,
+                fields=[
+                    T["sensor_msgs/msg/PointField"](
+                        name=f.name, offset=f.offset, datatype=f.datatype, count=f.count
+                    )
+                    for f in layout.fields
+                ],
+                is_bigendian=False,
+                point_step=layout.point_step,
+                row_step=layout.row_step,
+                data=np.frombuffer(data, np.uint8),
+                is_dense=True,
+            )
+            yield "/points", "sensor_msgs/msg/PointCloud2", ns, msg
+
+    write_ros1_bag(path, messages())
+    return path

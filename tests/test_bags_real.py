@@ -41,7 +41,7 @@ def test_vlp16_revolution_4_matches_the_source_pcd(real_data: Path) -> None:
     d = real_data / "nebula_vlp16"
     cloud = _clouds(d / "vlp16_indoor_points_ros1.bag")[3]
     pcd = np.asarray(
-        o3d.io.read_point_cloud(str(d / "ground_truth_decoded_1673400472138016708.pcd")).points
+        o3d.io.read_point_cloud(d / "ground_truth_decoded_1673400472138016708.pcd").points
     )
     assert len(pcd) == 14831
     dist, _ = cKDTree(pcd).query(cloud.points.astype(np.float64))

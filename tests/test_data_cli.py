@@ -119,7 +119,7 @@ def test_filter_to_npz_and_record(tmp_path: Path) -> None:
     )
     assert code == 0
     z = np.load(tmp_path / "o.npz")
-    assert len(z["stamps_ns"]) == 3 and z["offsets"][-1] == len(z["points"])
+    assert len(z["stamp_ns"]) == 3 and z["offsets"][-1] == len(z["points"])
     assert len(z["points"]) + len(z["removed"]) == sum(
         len(fx.cloud_points(i)) - 2 for i in range(3)
     )
@@ -131,9 +131,9 @@ def test_features_on_the_real_vlp16_bag_equal_brute_force(real_data: Path, tmp_p
     bag = real_data / "nebula_vlp16" / "vlp16_indoor_points_ros1.bag"
     code, out, _ = run("features", str(bag), "--no-filter", "-o", str(tmp_path / "f.csv"))
     assert code == 0 and "sensor frame 'velodyne'" in out
-    lines = (tmp_path / "f.csv").read_text().splitlines()
-    assert lines[1].startswith("# body frame: sensor frame 'velodyne'")
-    rows = list(csv.DictReader(line for line in lines if not line.startswith("#")))
+    meta = json.loads((tmp_path / "f.csv.json").read_text())
+    assert meta["body_frame_note"].startswith("sensor frame 'velodyne'")
+    rows = read_csv_rows(tmp_path / "f.csv")
     with open_bag(bag) as b:
         clouds = list(b.clouds())
     assert len(rows) == 4
@@ -165,6 +165,37 @@ def test_features_on_the_real_vlp16_bag_equal_brute_force(real_data: Path, tmp_p
     np.testing.assert_allclose(
         z["features"][0], brute_force_features(pts, 6, 2, -15, 15, 8), rtol=1e-5
     )
+
+
+def read_csv_rows(path: Path) -> list[dict[str, str]]:
+    """The rows of a CSV as a spreadsheet or pandas sees them: the first line is the header."""
+    with path.open(newline="") as f:
+        return list(csv.DictReader(f))
+
+
+def test_features_csv_is_a_plain_csv_with_a_json_sidecar(tmp_path: Path) -> None:
+    bag = fx.write_ros1(tmp_path / "f.bag")
+    code, out, _ = run("features", str(bag), "--no-filter", "-o", str(tmp_path / "f.csv"))
+    assert code == 0 and "f.csv.json" in out
+    columns = ["stamp_ns", *[f"d{i}" for i in range(24)], "x", "y", "z", "qx", "qy", "qz", "qw"]
+    text = (tmp_path / "f.csv").read_text()
+    assert text.splitlines()[0] == ",".join(columns) and "#" not in text
+    try:
+        import pandas as pd
+    except ImportError:
+        rows = read_csv_rows(tmp_path / "f.csv")
+        assert list(rows[0]) == columns and len(rows) == 3
+        stamps = [int(r["stamp_ns"]) for r in rows]
+    else:
+        frame = pd.read_csv(tmp_path / "f.csv")
+        assert list(frame.columns) == columns and len(frame) == 3
+        stamps = frame["stamp_ns"].tolist()
+    assert stamps == [fx.T0 + 250_000_000 + i * 10**9 for i in range(3)]  # header stamps
+    meta = json.loads((tmp_path / "f.csv.json").read_text())
+    assert meta["columns"] == columns and meta["scans"] == 3 and meta["poses_found"] == 3
+    assert (meta["body_frame"], meta["world_frame"]) == ("base", "world")
+    assert meta["features"]["sectors"] == 8 and meta["sor"] is None
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["f.bag", "f.csv", "f.csv.json"]
 
 
 def test_features_use_the_base_frame_and_poses_from_tf(tmp_path: Path) -> None:

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import cast
+
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -9,6 +11,7 @@ from stable_baselines3.common.env_checker import check_env
 
 import rmfcli  # noqa: F401  (registers the environments)
 from rmfcli.errors import ConfigError, RmfError
+from rmfcli.sim.env import RmfEnv
 
 INFO_KEYS = {"position", "velocity", "goal", "collision", "reached", "min_distance"}
 
@@ -25,6 +28,7 @@ def test_spaces_and_check_env(env_id: str, kwargs: dict, size: int) -> None:
     env = gym.make(env_id, **kwargs)
     assert env.observation_space.shape == (size,) and env.observation_space.dtype == np.float32
     assert env.action_space.shape == (3,)
+    assert isinstance(env.action_space, gym.spaces.Box)
     assert np.all(env.action_space.low == -1) and np.all(env.action_space.high == 1)
     check_env(env.unwrapped, warn=False)
     obs, info = env.reset(seed=0)
@@ -67,7 +71,8 @@ def test_goal_within_delta_max_and_spawn_free() -> None:
     env = gym.make("rmfcli/ObstacleAvoidance-v0", stage=4)
     for seed in range(10):
         _, info = env.reset(seed=seed)
-        world = env.unwrapped.world
+        world = cast(RmfEnv, env.unwrapped).world
+        assert world is not None
         assert np.linalg.norm(info["goal"] - info["position"]) <= STAGES[4].delta_max_m + 1e-9
         d = signed_distance(
             np.stack([info["position"], info["goal"]]), world.obstacles, world.floor_size

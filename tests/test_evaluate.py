@@ -13,6 +13,7 @@ from click.testing import CliRunner
 
 from rmfcli.cli import cli
 from rmfcli.commands.fly_commands import parse_lidar_noise
+from rmfcli.controllers import PotentialFieldController
 from rmfcli.errors import ConfigError
 from rmfcli.flight import polyline_distance
 from rmfcli.viz.rerun_log import recorded_entity_paths
@@ -150,7 +151,7 @@ def test_tracking_policy_flies_collision_free_waypoints(tmp_path: Path) -> None:
     # A few hundred steps: the policy need not fly well, only be a real tracking policy file.
     cfg = preset_config(
         "default", "tracking", (1,), steps=300, eval_episodes=1, checkpoint_steps=300
-    )  # type: ignore[arg-type]
+    )
     cfg = replace(
         cfg, expert=replace(cfg.expert, demo_steps=200, bc_epochs=2, critic_warmup_updates=20)
     )
@@ -236,6 +237,7 @@ def test_feature_overrides_build_the_baseline_on_the_new_layout() -> None:
     spec = controller_spec(None, "vortex-field", feature_overrides={"sectors": 12, "stacks": 2})
     assert (spec.features.sectors, spec.features.stacks) == (12, 2)
     field = spec.make()
+    assert isinstance(field, PotentialFieldController)
     assert field.features == spec.features and field.gains.tangential > 0
     obs = np.concatenate([[3.0, 0, 0, 0, 0, 0], np.full(24, 20.0)]).astype(np.float32)
     assert field(obs).shape == (3,)

@@ -88,7 +88,8 @@ def test_clearance_is_world_distance_at_every_cell() -> None:
     obstacles = [
         o
         for kind in ("pillar", "t-block", "u-block", "pyramid")
-        for o in named_shape(kind, *rng.uniform(-3, 3, 2), float(rng.uniform(0, 90)))
+        for x, y in [rng.uniform(-3, 3, 2)]
+        for o in named_shape(kind, float(x), float(y), float(rng.uniform(0, 90)))
     ]
     obstacles.append(Cylinder((1.0, -2.0, 1.0), 0.3, 2.0))
     world = World(name="mixed", obstacles=tuple(obstacles), floor_size=(8.0, 8.0))

@@ -10,6 +10,7 @@ import sys
 import time
 from dataclasses import replace
 from pathlib import Path
+from typing import Any, Literal
 
 import numpy as np
 import pytest
@@ -19,17 +20,17 @@ from click.testing import CliRunner
 from rmfcli.cli import cli
 from rmfcli.errors import PolicyError
 from rmfcli.features import FeatureParams
-from rmfcli.rl.config import preset_config
+from rmfcli.rl.config import TrainConfig, preset_config
 from rmfcli.rl.policy_file import load_policy
 from rmfcli.rl.train import train
 
 pytestmark = pytest.mark.slow
 
 
-def tiny(controller: str, stages: tuple[int, ...], **kw: object) -> object:
+def tiny(controller: Literal["oa", "tracking"], stages: tuple[int, ...], **kw: Any) -> TrainConfig:
     cfg = preset_config(
         "default", controller, stages, steps=300, eval_episodes=2, checkpoint_steps=150
-    )  # type: ignore[arg-type]
+    )
     cfg = replace(
         cfg, expert=replace(cfg.expert, demo_steps=300, bc_epochs=3, critic_warmup_updates=50)
     )
@@ -39,14 +40,14 @@ def tiny(controller: str, stages: tuple[int, ...], **kw: object) -> object:
 @pytest.fixture(scope="module")
 def oa_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
     out = tmp_path_factory.mktemp("oa")
-    train(tiny("oa", (1,)), out, log=lambda _: None, show_progress=False)  # type: ignore[arg-type]
+    train(tiny("oa", (1,)), out, log=lambda _: None, show_progress=False)
     return out
 
 
 @pytest.fixture(scope="module")
 def tracking_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
     out = tmp_path_factory.mktemp("tracking")
-    train(tiny("tracking", (1,)), out, log=lambda _: None, show_progress=False)  # type: ignore[arg-type]
+    train(tiny("tracking", (1,)), out, log=lambda _: None, show_progress=False)
     return out
 
 
@@ -78,11 +79,11 @@ def test_torchscript_actor_matches_the_stable_baselines3_actor(oa_run: Path) -> 
     from rmfcli.rl.factory import env_config, load_model, make_expert, make_vec_env
 
     cfg = tiny("oa", (1,))
-    env_cfg = env_config(cfg, 1)  # type: ignore[arg-type]
+    env_cfg = env_config(cfg, 1)
     venv = make_vec_env(env_cfg, 1, seed=0)
     model = load_model(
         cfg, str(oa_run / "checkpoint" / "model.zip"), venv, make_expert(cfg, env_cfg)
-    )  # type: ignore[arg-type]
+    )
     policy = load_policy(oa_run / "policy.pt")
     rng = np.random.default_rng(1)
     batch = np.concatenate(
@@ -153,10 +154,24 @@ def test_thesis_preset_print_config() -> None:
     assert reward["sigma_stack"] == [0.16, 0.21, 0.16] and reward["delta_r_m"] == 0.30
 
 
+def test_task_names_what_train_learns_and_the_old_controller_spelling_still_works() -> None:
+    new = CliRunner().invoke(cli, ["train", "--task", "tracking", "--print-config"])
+    assert new.exit_code == 0 and new.stderr == ""
+    old = CliRunner().invoke(cli, ["train", "--controller", "tracking", "--print-config"])
+    assert old.exit_code == 0 and old.stdout == new.stdout
+    assert "`train --controller tracking` is now `train --task tracking`" in old.stderr
+    both = CliRunner().invoke(cli, ["train", "--task", "oa", "--controller", "tracking"])
+    assert both.exit_code == 2 and "disagree" in both.stderr
+    session = CliRunner().invoke(cli, ["train", "--session", "1"])
+    assert session.exit_code == 2 and "--session is for --task tracking" in session.stderr
+    helptext = CliRunner().invoke(cli, ["train", "--help"]).stdout
+    assert "--task [oa|tracking]" in helptext and "--controller [" not in helptext
+
+
 @pytest.mark.parametrize(
     ("args", "needle"),
     [
-        (["--stage", "5"], "--stage"),
+        (["--stage", "6"], "--stage"),
         (["--steps", "0"], "--steps"),
         (["--steps", "-3"], "--steps"),
         (["--resume", "/nonexistent/run"], "not a training run"),

@@ -16,7 +16,6 @@ from typing import Any
 
 import numpy as np
 
-from rmfcli.bags.output import atomic_path
 from rmfcli.bags.reader import INFO_TOPIC, Bag
 from rmfcli.bags.recording import FilterRecorder, NullFilterRecorder
 from rmfcli.bags.records import PATH_TYPES, POINTCLOUD2, POSE_TYPES, TFMESSAGE
@@ -25,6 +24,7 @@ from rmfcli.errors import BagError
 from rmfcli.features import FeatureParams, pointcloud_features
 from rmfcli.filtering import SorParams, resolve_backend, statistical_outlier_removal
 from rmfcli.geometry import transform_points
+from rmfcli.outputs import atomic_path, check_distinct
 from rmfcli.pointcloud2 import DATATYPES, decode, select_records
 
 Progress = Callable[[int, int], None]
@@ -147,6 +147,7 @@ def filter_bag(
         "ms_per_scan", "scans": [{"stamp_ns", "points_in", "points_kept", "ms", "filtered"}]}``;
         points are valid points only.
     """
+    check_distinct({"input": bag.path}, {"output": out, "recording": record})
     topic = bag.cloud_topic(cloud_topic)
     check_output_name(bag, out)
     total = bag.topics[topic].count
@@ -231,7 +232,7 @@ def _save_filtered_npz(
     with path.open("wb") as f:
         np.savez_compressed(
             f,
-            stamps_ns=np.asarray(arrays["stamps"], dtype=np.int64),
+            stamp_ns=np.asarray(arrays["stamps"], dtype=np.int64),
             points=np.concatenate(kept) if kept else np.empty((0, 3), np.float32),
             offsets=np.concatenate([[0], np.cumsum([len(k) for k in kept])]).astype(np.int64),
             removed=np.concatenate(removed) if removed else np.empty((0, 3), np.float32),
@@ -244,6 +245,12 @@ def _save_filtered_npz(
 
 
 # -- features ----------------------------------------------------------------------------------
+
+
+def features_sidecar(out: Path) -> Path | None:
+    """Where the metadata of a features CSV goes: ``X.csv.json`` beside ``X.csv`` (None for
+    an ``.npz``, which holds its metadata itself)."""
+    return out.with_name(out.name + ".json") if out.suffix == ".csv" else None
 
 
 def bag_features(
@@ -262,11 +269,18 @@ def bag_features(
     (x, y, z) and orientation (qx, qy, qz, qw) in the world frame where the bag has poses
     (empty / NaN otherwise). Points are SOR-filtered first unless ``sor`` is None.
 
+    A ``.csv`` is a plain CSV (one header line, one line a scan: what ``pandas.read_csv`` and
+    every spreadsheet read); its metadata — source, frames, pose source, feature and SOR
+    settings, columns — goes to the sidecar ``X.csv.json`` (``features_sidecar``). An ``.npz``
+    holds the same metadata as its ``meta`` entry.
+
     Returns:
         A summary: scans, body frame (and why), world frame, pose source, outputs.
     """
     if out.suffix not in (".csv", ".npz"):
         raise BagError(f"-o {out}: the features go to a .csv or a .npz file")
+    sidecar = features_sidecar(out)
+    check_distinct({"input": bag.path}, {"output": out, "its metadata": sidecar})
     topic = bag.cloud_topic(cloud_topic)
     total = bag.topics[topic].count
     stamps: list[int] = []
@@ -304,53 +318,61 @@ def bag_features(
         "features": params.to_dict(),
         "sor": sor.to_dict() if sor is not None else None,
     }
-    with atomic_path(out) as tmp:
-        if out.suffix == ".npz":
-            with tmp.open("wb") as f:
-                np.savez(
-                    f,
-                    stamp_ns=st,
-                    features=feats,
-                    position=poses.positions,
-                    orientation=poses.quaternions,
-                    pose_valid=poses.valid,
-                    body_frame=np.asarray(poses.body_frame),
-                    meta=np.asarray(json.dumps(meta)),
-                )
-        else:
-            _write_features_csv(
-                tmp, meta, why, st, feats, poses.positions, poses.quaternions, poses.valid
+    if sidecar is None:
+        with atomic_path(out) as tmp, tmp.open("wb") as f:
+            np.savez(
+                f,
+                stamp_ns=st,
+                features=feats,
+                position=poses.positions,
+                orientation=poses.quaternions,
+                pose_valid=poses.valid,
+                body_frame=np.asarray(poses.body_frame),
+                meta=np.asarray(json.dumps(meta)),
             )
+    else:
+        columns = _feature_columns(params.size)
+        side = {
+            **meta,
+            "body_frame_note": why,
+            "scans": len(stamps),
+            "poses_found": int(poses.valid.sum()),
+            "columns": columns,
+        }
+        with atomic_path(out) as tmp, atomic_path(sidecar) as tmp_side:
+            _write_features_csv(
+                tmp, columns, st, feats, poses.positions, poses.quaternions, poses.valid
+            )
+            tmp_side.write_text(json.dumps(side, indent=2) + "\n", encoding="utf-8")
     return {
         **meta,
         "output": str(out),
+        "metadata": str(sidecar) if sidecar is not None else None,
         "scans": len(stamps),
         "body_frame_note": why,
         "poses_found": int(poses.valid.sum()),
     }
 
 
+def _feature_columns(size: int) -> list[str]:
+    return ["stamp_ns", *[f"d{i}" for i in range(size)], "x", "y", "z", "qx", "qy", "qz", "qw"]
+
+
 def _write_features_csv(
     path: Path,
-    meta: dict[str, Any],
-    why: str,
+    columns: list[str],
     stamps: np.ndarray,
     feats: np.ndarray,
     pos: np.ndarray,
     quat: np.ndarray,
     valid: np.ndarray,
 ) -> None:
-    n = feats.shape[1]
-    cols = ["stamp_ns", *[f"d{i}" for i in range(n)], "x", "y", "z", "qx", "qy", "qz", "qw"]
-    with path.open("w") as f:
-        f.write(f"# rmfcli features of {meta['source']} ({meta['cloud_topic']})\n")
-        f.write(f"# body frame: {why}; poses: {meta['pose_source']} in {meta['world_frame']}\n")
-        f.write(f"# features: {json.dumps(meta['features'])}; sor: {json.dumps(meta['sor'])}\n")
-        f.write(",".join(cols) + "\n")
+    with path.open("w", encoding="utf-8") as f:
+        f.write(",".join(columns) + "\n")
         for i in range(len(stamps)):
             d = ",".join(f"{v:.6g}" for v in feats[i])
             p = ",".join(f"{v:.6f}" for v in (*pos[i], *quat[i])) if valid[i] else ",,,,,,"
             f.write(f"{int(stamps[i])},{d},{p}\n")
 
 
-__all__ = ["INFO_TOPIC", "bag_features", "filter_bag", "inspect_bag"]
+__all__ = ["INFO_TOPIC", "bag_features", "features_sidecar", "filter_bag", "inspect_bag"]

@@ -30,11 +30,22 @@ SOR_SEM = click.option(
 
 
 def _bag_path(bag: Path | None) -> Path:
+    """BAG, or the bundled flight (generated on first use)."""
     if bag is not None:
         return bag
     from rmfcli.dataset import bundled_bag
 
     return bundled_bag(progress=lambda msg: click.echo(msg, err=True))
+
+
+def _bag_name(bag: Path | None) -> Path:
+    """BAG, or where the bundled flight lies (without generating it): what outputs are checked
+    against before any work."""
+    if bag is not None:
+        return bag
+    from rmfcli.dataset import bundled_bag_path
+
+    return bundled_bag_path()
 
 
 @contextmanager
@@ -138,6 +149,7 @@ def _print_inspect(info: dict[str, Any]) -> None:
     "--output",
     type=click.Path(path_type=Path),
     default=None,
+    callback=output_file(),
     help="Output bag (same format as BAG) or .npz; default ./<name>_sor<suffix>.",
 )
 @click.option(
@@ -173,15 +185,17 @@ def filter_cmd(
     unchanged (or an .npz), and prints scans, points in, points kept and ms per scan.
     """
     from rmfcli.bags import open_bag
-    from rmfcli.bags.output import write_json
     from rmfcli.bags.pipelines import filter_bag
     from rmfcli.filtering import SorParams
+    from rmfcli.outputs import check_distinct, write_json
 
     params = SorParams(k=sor_k, std_ratio=sor_n, semantics=sor_semantics)
-    path = _bag_path(bag)
+    name = _bag_name(bag)
     if output is None:
-        stem = path.name[: -len(path.suffix)] if path.suffix else path.name
-        output = Path(f"{stem}_sor{path.suffix}")
+        stem = name.name[: -len(name.suffix)] if name.suffix else name.name
+        output = Path(f"{stem}_sor{name.suffix}")
+    check_distinct({"BAG": name}, {"-o": output, "--record": record, "--json": json_out})
+    path = _bag_path(bag)
     with open_bag(path) as b, _progress("filter") as update:
         summary = filter_bag(
             b, params, output, cloud_topic=cloud_topic, record=record, progress=update
@@ -216,7 +230,12 @@ def filter_cmd(
 )
 @click.option("--max-range", type=float, default=20.0, show_default=True, help="Metres.")
 @click.option(
-    "-o", "--output", type=click.Path(path_type=Path), required=True, help="OUT.csv or OUT.npz"
+    "-o",
+    "--output",
+    type=click.Path(path_type=Path),
+    required=True,
+    callback=output_file(),
+    help="OUT.csv or OUT.npz",
 )
 @CLOUD_TOPIC
 @click.option(
@@ -239,22 +258,29 @@ def features_cmd(
 ) -> None:
     """The recorded clouds as the body-frame feature stream a policy sees (SPEC §3).
 
-    One row per scan: stamp_ns, d0 … d(N·K−1) and the robot's pose where the bag has one.
+    One row per scan: stamp_ns, d0 … d(N·K−1) and the robot's pose (x y z qx qy qz qw) where
+    the bag has one. A .csv is a plain CSV with its metadata (frames, settings) in OUT.csv.json;
+    an .npz holds both.
     """
     from rmfcli.bags import open_bag
-    from rmfcli.bags.pipelines import bag_features
+    from rmfcli.bags.pipelines import bag_features, features_sidecar
     from rmfcli.features import FeatureParams
     from rmfcli.filtering import SorParams
+    from rmfcli.outputs import check_distinct
 
     params = FeatureParams(sectors, stacks, elevation[0], elevation[1], max_range)
     sor = None if no_filter else SorParams(k=sor_k, std_ratio=sor_n, semantics=sor_semantics)
+    check_distinct(
+        {"BAG": _bag_name(bag)}, {"-o": output, "-o's metadata": features_sidecar(output)}
+    )
     path = _bag_path(bag)
     with open_bag(path) as b, _progress("features") as update:
         summary = bag_features(
             b, params, sor, output, cloud_topic=cloud_topic, pose_topic=pose_topic, progress=update
         )
+    meta = f" (metadata: {summary['metadata']})" if summary["metadata"] else ""
     click.echo(
-        f"{summary['scans']} scans → {summary['output']}; "
+        f"{summary['scans']} scans → {summary['output']}{meta}; "
         f"body frame: {summary['body_frame_note']}; "
         f"poses: {summary['pose_source']} ({summary['poses_found']} of {summary['scans']})"
     )
@@ -271,6 +297,7 @@ def dataset_group() -> None:
     "--output",
     type=click.Path(path_type=Path),
     default=None,
+    callback=output_file(),
     help="Where to write the bag (default: the cache under datasets/).",
 )
 @click.option("--seed", type=int, default=0, show_default=True)

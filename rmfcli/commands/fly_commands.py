@@ -88,7 +88,7 @@ def parse_lidar_noise(text: str | None) -> LidarNoise:
 def _write_json(path: Path | None, data: Any) -> None:
     if path is None:
         return
-    from rmfcli.bags.output import write_json
+    from rmfcli.outputs import write_json
 
     write_json(path, _finite(data))
 
@@ -122,14 +122,28 @@ def _fmt(value: Any, spec: str = ".2f") -> str:
 
 @cli.command()
 @POLICY
-@CONTROLLER
+@click.option(
+    "--controller",
+    type=click.Choice(["potential-field", "vortex-field", "privileged-expert"]),
+    default=None,
+    help="Fly a non-learned baseline instead of a policy: the classic potential field, the "
+    "field with a vortex term around obstacles, or the privileged expert that knows the world "
+    "(the confined stage's teacher: a ceiling, it reads no LiDAR).",
+)
 @click.option(
     "--world",
     "world_names",
     multiple=True,
-    default=("all",),
-    show_default=True,
-    help="Bundled world name, YAML file, or `all`; repeat for several.",
+    help="Bundled world name, YAML file, or `all` (the default without --suite); repeat for "
+    "several.",
+)
+@click.option(
+    "--suite",
+    "suite_names",
+    type=click.Choice(["thesis", "confined"]),
+    multiple=True,
+    help="A benchmark suite: `thesis` (the seven worlds) or `confined` (63 generated tunnels, "
+    "mines and shafts on held-out seeds); reported per kind and difficulty too.",
 )
 @click.option("--episodes", type=click.IntRange(min=1), default=10, show_default=True)
 @click.option("--seed", type=int, default=0, show_default=True)
@@ -174,6 +188,7 @@ def evaluate(
     policy_path: Path | None,
     controller: str | None,
     world_names: tuple[str, ...],
+    suite_names: tuple[str, ...],
     episodes: int,
     seed: int,
     spawn_jitter: float,
@@ -194,16 +209,50 @@ def evaluate(
     With --record and several worlds, the first episode of each world goes to
     STEM-WORLD.rrd beside the given path.
     """
-    from rmfcli.evaluate import TASKS, controller_spec, uses_collision_free_waypoints
+    from rmfcli.evaluate import (
+        TASKS,
+        controller_spec,
+        record_path_for,
+        uses_collision_free_waypoints,
+    )
     from rmfcli.evaluate import evaluate as run_evaluation
+    from rmfcli.outputs import check_distinct
     from rmfcli.sim.world_file import bundled_worlds, load_world
 
     noise = parse_lidar_noise(lidar_noise)
-    spec = controller_spec(policy_path, controller, tasks=TASKS)
+    from rmfcli.suites import suite_worlds
+
     names: list[str] = []
+    if not world_names and not suite_names:
+        world_names = ("all",)
     for name in world_names:
         names += bundled_worlds() if name == "all" else [name]
-    worlds = [load_world(n) for n in dict.fromkeys(names)]
+    names = list(dict.fromkeys(names))
+    worlds = [load_world(n) for n in names]
+    groups: list[str] | None = None
+    if suite_names:
+        if "confined" in suite_names:
+            click.echo("generating the confined suite's worlds", err=True)
+        entries = [e for s in dict.fromkeys(suite_names) for e in suite_worlds(s)]
+        known = {w.name for w in worlds}
+        entries = [e for e in entries if e.world.name not in known]
+        groups = ["world"] * len(worlds) + [e.group for e in entries]
+        worlds += [e.world for e in entries]
+    # Every output, the per-world recordings and top views (evaluate.py writes
+    # PLOT_DIR/WORLD.png) included, checked against the inputs and each other before flying.
+    check_distinct(
+        [("--policy", policy_path), *(("--world", n) for n in names if Path(n).is_file())],
+        [
+            *(
+                ("--record", record_path_for(record_path, w.name, len(worlds) > 1))
+                for w in worlds
+                if record_path is not None
+            ),
+            *(("--plot", plot_dir / f"{w.name}.png") for w in worlds if plot_dir is not None),
+            ("--json", json_path),
+        ],
+    )
+    spec = controller_spec(policy_path, controller, tasks=TASKS)
     if uses_collision_free_waypoints(spec, collision_free):
         who = "a tracking policy has no LiDAR: it flies" if spec.task == "tracking" else "flying"
         click.echo(
@@ -224,6 +273,7 @@ def evaluate(
         progress=lambda w, i, n: click.echo(f"{w}: episode {i + 1}/{n}", err=True),
         collision_free=collision_free,
         waypoint_clearance_m=waypoint_clearance,
+        groups=groups,
     )
     _write_json(json_path, report)
     _print_evaluation(report)
@@ -257,7 +307,10 @@ def _print_evaluation(report: dict[str, Any]) -> None:
         "success: episodes that reached the goal; wp: waypoints reached (mean); dev.: mean/max distance to the reference polyline; "
         "clear.: smallest LiDAR range; ms: one decision"
     )
-    rows = [*report["worlds"].items(), ("overall", report["overall"])]
+    rows = [*report["worlds"].items()]
+    if "groups" in report:  # a suite: its worlds are many, its groups say more
+        rows = [r for r in rows if len(rows) <= 12] + list(report["groups"].items())
+    rows.append(("overall", report["overall"]))
     for name, w in rows:
         wp = _fmt(w["waypoints_reached"], ".3g")
         if "waypoints_total" in w:
@@ -360,8 +413,14 @@ def replay(
     Without BAG, the bundled (synthetic) mine flight; without --policy or --controller,
     policies/oa.pt (the potential-field baseline while that file does not exist).
     """
+    from rmfcli.dataset import bundled_bag_path
+    from rmfcli.outputs import check_distinct
 
     policy_path, controller = default_controller(policy_path, controller)
+    check_distinct(
+        {"BAG": bag or bundled_bag_path(), "--policy": policy_path, "--waypoints": waypoint_file},
+        {"--record": record_path, "--json": json_path},
+    )
     sor = None
     if not no_filter:
         from rmfcli.filtering import SorParams

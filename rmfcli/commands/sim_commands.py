@@ -34,10 +34,17 @@ def demo(policy_path: Path | None, record_path: Path) -> None:
     recorded LiDAR scans, SOR-filtered (k 40, n 0.01), along the recorded planner path.
     """
     from rmfcli.commands.fly_commands import _print_replay, default_controller, replay_to_outputs
+    from rmfcli.dataset import bundled_bag_path
     from rmfcli.evaluate import controller_spec
     from rmfcli.filtering import SorParams
+    from rmfcli.outputs import check_distinct
 
-    spec = controller_spec(*default_controller(policy_path, None))
+    policy_path, controller = default_controller(policy_path, None)
+    check_distinct(
+        {"the bundled flight": bundled_bag_path(), "--policy": policy_path},
+        {"--record": record_path},
+    )
+    spec = controller_spec(policy_path, controller)
     click.echo(
         "replaying the bundled mine flight (the first run filters every scan: about a minute)",
         err=True,
@@ -75,7 +82,9 @@ def demo(policy_path: Path | None, record_path: Path) -> None:
 def bench(json_path: Path, markdown_path: Path, quick: bool) -> None:
     """Measure ray casting, features, environment and data speeds; write JSON and Markdown."""
     from rmfcli.bench import markdown, run_all, write
+    from rmfcli.outputs import check_distinct
 
+    check_distinct({}, {"--out": json_path, "--markdown": markdown_path})
     result = run_all(quick=quick)
     write(result, json_path, markdown_path)
     click.echo(markdown(result))

@@ -26,17 +26,25 @@ def _positive(ctx: click.Context, param: click.Parameter, value: int | None) -> 
     help="Obstacle-avoidance stage (5: confined space); `all` runs 1→5 carrying the weights over.",
 )
 @click.option(
-    "--controller",
-    default="oa",
-    show_default=True,
+    "--task",
+    default=None,
     type=click.Choice(["oa", "tracking"]),
-    help="oa: obstacle avoidance (30 observations); tracking: the tracking controller (7).",
+    help="oa: obstacle avoidance (30 observations); tracking: the tracking controller (7). "
+    "[default: oa]",
+)
+@click.option(
+    "--controller",
+    "old_task",
+    default=None,
+    hidden=True,
+    type=click.Choice(["oa", "tracking"]),
+    help="The old name of --task (kept for one release).",
 )
 @click.option(
     "--session",
     default=None,
     type=click.Choice(["1", "2", "all"]),
-    help="Tracking session (with --controller tracking); default all.",
+    help="Tracking session (with --task tracking); default all.",
 )
 @click.option(
     "--preset", default="default", show_default=True, type=click.Choice(["default", "thesis"])
@@ -68,6 +76,19 @@ def _positive(ctx: click.Context, param: click.Parameter, value: int | None) -> 
     help="Train with corrupted scans, e.g. range=0.02,dropout=0.05,mist=0.0002 (as evaluate).",
 )
 @click.option(
+    "--lidar-profile",
+    type=click.Choice(["os1-64", "os0-64", "puck-lite"]),
+    default=None,
+    help="Simulated LiDAR [default: os1-64]; os0-64 is the ±45° dome that sees a roof.",
+)
+@click.option(
+    "--feature-elevation",
+    default=None,
+    metavar="MIN,MAX",
+    help="Elevation band of the distance features, degrees [default: -22.5,22.5, the thesis']; "
+    "-45,45 covers the os0-64 dome (docs/training.md).",
+)
+@click.option(
     "--checkpoint-steps",
     type=int,
     default=None,
@@ -88,7 +109,7 @@ def _positive(ctx: click.Context, param: click.Parameter, value: int | None) -> 
     "--out",
     type=click.Path(file_okay=False, path_type=Path),
     default=None,
-    help="Run folder (default runs/<controller>-<preset>-<time>).",
+    help="Run folder (default runs/<task>-<preset>-<time>).",
 )
 @click.option(
     "--resume",
@@ -103,7 +124,8 @@ def _positive(ctx: click.Context, param: click.Parameter, value: int | None) -> 
 @user_errors
 def train(
     stage: str,
-    controller: str,
+    task: str | None,
+    old_task: str | None,
     session: str | None,
     preset: str,
     steps: int | None,
@@ -113,6 +135,8 @@ def train(
     demo_steps: int | None,
     eval_episodes: int | None,
     lidar_noise: str | None,
+    lidar_profile: str | None,
+    feature_elevation: str | None,
     checkpoint_steps: int | None,
     keep_buffer: bool | None,
     init_policy: Path | None,
@@ -121,12 +145,19 @@ def train(
     print_config: bool,
     no_progress: bool,
 ) -> None:
-    """Train a controller in the simulator through the curriculum (SPEC §5–6)."""
+    """Train a controller in the simulator through the curriculum (SPEC §5–6).
+
+    --task says what it learns: obstacle avoidance (oa, through --stage) or the tracking
+    controller (tracking, through --session). (--controller, its old name, still works for
+    now; in `evaluate` and `replay` --controller names a non-learned baseline.)
+    """
     import yaml
 
     from rmfcli.errors import ConfigError
     from rmfcli.rl.train import resolved_config
     from rmfcli.rl.train import train as run_training
+
+    task = _task(task, old_task)
 
     if resume is not None:
         results = run_training(
@@ -136,10 +167,10 @@ def train(
         return
     if steps is not None and epochs is not None:
         raise ConfigError("give --steps or --epochs, not both")
-    if controller == "oa":
+    if task == "oa":
         if session is not None:
             raise ConfigError(
-                "--session is for --controller tracking; use --stage for obstacle avoidance"
+                "--session is for --task tracking; use --stage for obstacle avoidance"
             )
         stages: tuple[int, ...] = (1, 2, 3, 4, 5) if stage == "all" else (int(stage),)
     else:
@@ -150,7 +181,7 @@ def train(
 
     cfg = preset_config(
         preset,
-        "oa" if controller == "oa" else "tracking",
+        "oa" if task == "oa" else "tracking",
         stages,
         steps=epochs * 2000 if epochs is not None else steps,
         seed=seed,
@@ -159,6 +190,8 @@ def train(
         checkpoint_steps=checkpoint_steps,
         lidar_noise=_noise_dict(lidar_noise),
         keep_buffer=keep_buffer,
+        lidar_profile=lidar_profile,
+        features=_elevation_band(feature_elevation),
     )
     if demo_steps is not None:
         if demo_steps < 0:
@@ -167,12 +200,46 @@ def train(
     if print_config:
         click.echo(yaml.safe_dump(resolved_config(cfg), sort_keys=False), nl=False)
         return
-    out = out or Path("runs") / f"{controller}-{preset}-{time.strftime('%Y%m%d-%H%M%S')}"
+    out = out or Path("runs") / f"{task}-{preset}-{time.strftime('%Y%m%d-%H%M%S')}"
     click.echo(f"training into {out} (resume with: rmfcli train --resume {out})")
     results = run_training(
         cfg, out, init_policy=init_policy, log=click.echo, show_progress=not no_progress
     )
     _summary(results, out)
+
+
+def _elevation_band(text: str | None) -> dict[str, float] | None:
+    """``--feature-elevation MIN,MAX`` as ``FeatureParams`` fields (checked there)."""
+    from rmfcli.errors import ConfigError
+
+    if text is None:
+        return None
+    try:
+        lo, hi = (float(v) for v in text.split(","))
+    except ValueError:
+        raise ConfigError(
+            f"--feature-elevation {text!r}: give two numbers of degrees, e.g. -45,45"
+        ) from None
+    from rmfcli.features import FeatureParams
+
+    FeatureParams(elevation_min_deg=lo, elevation_max_deg=hi)
+    return {"elevation_min_deg": lo, "elevation_max_deg": hi}
+
+
+def _task(task: str | None, old_task: str | None) -> str:
+    """``--task``, or its old name ``--controller`` with a note on stderr; ``oa`` by default."""
+    from rmfcli.errors import ConfigError
+
+    if old_task is None:
+        return task or "oa"
+    click.echo(
+        f"rmfcli: note: `train --controller {old_task}` is now `train --task {old_task}`; "
+        "--controller will go in a later release (it names a baseline in evaluate and replay)",
+        err=True,
+    )
+    if task is not None and task != old_task:
+        raise ConfigError(f"--task {task} and --controller {old_task} disagree; give --task only")
+    return old_task
 
 
 def _noise_dict(text: str | None) -> dict[str, float] | None:

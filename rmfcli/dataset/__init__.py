@@ -27,11 +27,16 @@ def cache_dir() -> Path:
     return Path.home() / ".cache" / "rmfcli" / "datasets"
 
 
+def bundled_bag_path(seed: int = 0) -> Path:
+    """Where the bundled mine flight of ``seed`` lies in the cache (it may not exist yet)."""
+    return cache_dir() / f"mine_seed{seed}_v{DATASET_VERSION}.bag"
+
+
 def bundled_bag(
     seed: int = 0, *, force: bool = False, progress: Callable[[str], None] | None = None
 ) -> Path:
     """The path of the bundled mine flight, generated first if it is not in the cache."""
-    path = cache_dir() / f"mine_seed{seed}_v{DATASET_VERSION}.bag"
+    path = bundled_bag_path(seed)
     if path.exists() and not force:
         return path
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -67,6 +72,7 @@ __all__ = [
     "DATASET_VERSION",
     "MineConfig",
     "bundled_bag",
+    "bundled_bag_path",
     "cache_dir",
     "generate_mine_bag",
     "prefilter",

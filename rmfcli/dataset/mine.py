@@ -512,7 +512,7 @@ def _messages(cfg: MineConfig, progress: Any = None) -> Iterator[tuple[str, str,
 def generate_mine_bag(path: Path, cfg: MineConfig | None = None, progress: Any = None) -> Path:
     """Write the synthetic mine flight to ``path`` (a ROS 1 bag), atomically."""
     from rmfcli.bags._rosbags import write_ros1_bag
-    from rmfcli.bags.output import atomic_path
+    from rmfcli.outputs import atomic_path
 
     cfg = cfg or MineConfig()
     path = Path(path)

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import csv
 import json
-import os
 import time
 from collections import deque
 from pathlib import Path
@@ -191,11 +190,15 @@ class Checkpoint(BaseCallback):
 
 
 def save_checkpoint(model: Any, directory: Path, state: dict[str, Any]) -> None:
-    directory.mkdir(parents=True, exist_ok=True)
-    model.save(directory / "model.part.zip")
-    os.replace(directory / "model.part.zip", directory / "model.zip")
-    model.save_replay_buffer(directory / "buffer.part.pkl")
-    os.replace(directory / "buffer.part.pkl", directory / "buffer.pkl")
-    data = {**state, "num_timesteps": int(model.num_timesteps)}
-    (directory / "state.part.json").write_text(json.dumps(data, indent=2))
-    os.replace(directory / "state.part.json", directory / "state.json")
+    """``model.zip``, ``buffer.pkl`` and ``state.json`` (``state`` and the step count) into
+    ``directory``, swapped in whole (``rmfcli.outputs.swapped_folder``): a kill at any moment
+    leaves the previous checkpoint or this one, never a model and a buffer of different steps.
+    """
+    from rmfcli.outputs import swapped_folder
+
+    directory.parent.mkdir(parents=True, exist_ok=True)
+    with swapped_folder(directory) as tmp:
+        model.save(tmp / "model.zip")
+        model.save_replay_buffer(tmp / "buffer.pkl")
+        data = {**state, "num_timesteps": int(model.num_timesteps)}
+        (tmp / "state.json").write_text(json.dumps(data, indent=2))

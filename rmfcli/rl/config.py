@@ -120,6 +120,8 @@ class TrainConfig:
         checkpoint_steps: a resumable checkpoint every this many steps.
         keep_buffer: carry the replay buffer from one stage to the next (§5.3.1).
         lidar_profile: simulated sensor during training.
+        features: ``FeatureParams`` fields of the ``s_pc`` layout ({} = the thesis' 8 × 3 over
+            ±22.5°); e.g. the wide field's {elevation_min_deg: -45, elevation_max_deg: 45}.
         lidar_noise: ``LidarNoise`` fields (range_std_m, dropout_prob, spurious_prob,
             spurious_max_range_m) for training with corrupted scans (thesis §8.5); {} = clean.
         algo / expert / reward_scale: see their sections.
@@ -135,6 +137,7 @@ class TrainConfig:
     checkpoint_steps: int = 10_000
     keep_buffer: bool = True
     lidar_profile: str = "os1-64"
+    features: dict[str, Any] = field(default_factory=dict)
     lidar_noise: dict[str, float] = field(default_factory=dict)
     steps_per_stage: dict[int, int] = field(default_factory=dict)
     algo: AlgoConfig = field(default_factory=AlgoConfig)

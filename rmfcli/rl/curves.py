@@ -4,8 +4,9 @@ from __future__ import annotations
 
 import csv
 import math
-import os
 from pathlib import Path
+
+from rmfcli.outputs import atomic_path
 
 
 def plot_curves(epochs_csv: Path, out_png: Path, title: str = "") -> Path | None:
@@ -51,8 +52,9 @@ def plot_curves(epochs_csv: Path, out_png: Path, title: str = "") -> Path | None
     fig.suptitle(title or "learning curves")
     fig.tight_layout()
     out_png.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out_png.with_name(out_png.stem + ".part.png")
-    fig.savefig(tmp, dpi=90)
-    plt.close(fig)
-    os.replace(tmp, out_png)
+    try:
+        with atomic_path(out_png) as tmp:
+            fig.savefig(tmp, dpi=90)
+    finally:
+        plt.close(fig)
     return out_png

@@ -25,6 +25,7 @@ def env_config(cfg: TrainConfig, stage: int) -> EnvConfig:
         r_collision=base.r_collision * s.collision,
         dense_scale=s.dense,
     )
+    from rmfcli.features import FeatureParams
     from rmfcli.sim.lidar import LidarNoise
     from rmfcli.sim.randomisation import Randomisation
 
@@ -35,6 +36,7 @@ def env_config(cfg: TrainConfig, stage: int) -> EnvConfig:
         task=cfg.controller,
         stage=stage,
         lidar_profile=cfg.lidar_profile,
+        features=FeatureParams(**cfg.features),
         lidar_noise=LidarNoise(**noise),
         reward=reward,
         randomisation=Randomisation(**randomisation),

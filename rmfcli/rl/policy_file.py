@@ -6,22 +6,29 @@ the task, the observation layout, the feature parameters, the LiDAR profile, the
 the preset, stage, steps, seed and package versions. Whatever loads a policy checks that the
 observation it will feed is the one the policy was trained on, and refuses it otherwise,
 naming the difference.
+
+Loading checks a file before anything flies it (``load_policy``): its metadata against
+``METADATA_SCHEMA`` (``check_metadata``: every key present with its type and a sensible
+value, the feature parameters exactly those of ``FeatureParams``, the observation size that of
+the task), then its shapes by a trial forward pass on a zero observation, which must give one
+finite action of 3 numbers. Whatever is wrong is a one-line ``PolicyError``.
 """
 
 from __future__ import annotations
 
 import contextlib
 import json
-import os
+import math
 import platform
-from dataclasses import dataclass
+from collections.abc import Callable
+from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import numpy.typing as npt
 
-from rmfcli.errors import PolicyError
+from rmfcli.errors import PolicyError, RmfError
 from rmfcli.features import FeatureParams
 
 FORMAT = "rmfcli-policy/1"
@@ -31,6 +38,115 @@ OBSERVATION_LAYOUT = {
     "oa": ["goal_error_world (3, m)", "neg_velocity_world (3, m/s)", "s_pc (N*K, m)"],
     "tracking": ["goal_error_world (3, m)", "neg_velocity_world (3, m/s)", "s_te (1, m)"],
 }
+
+
+# Far beyond any layout rmfcli builds (30 and 7 numbers): a bound that keeps a hostile file's
+# trial observation small.
+MAX_OBSERVATION_SIZE = 10_000
+
+
+def _is_int(v: Any) -> bool:
+    return isinstance(v, int) and not isinstance(v, bool)
+
+
+def _is_number(v: Any) -> bool:
+    return (_is_int(v) or isinstance(v, float)) and math.isfinite(v)
+
+
+def _is_str_list(v: Any) -> bool:
+    return isinstance(v, list) and all(isinstance(x, str) for x in v)
+
+
+def _is_str_dict(v: Any) -> bool:
+    return isinstance(v, dict) and all(
+        isinstance(k, str) and isinstance(x, str) for k, x in v.items()
+    )
+
+
+# key → (test, what it must be). Keys beyond these are allowed (``policy_metadata``'s extra).
+METADATA_SCHEMA: dict[str, tuple[Callable[[Any], bool], str]] = {
+    "format": (lambda v: v == FORMAT, f"{FORMAT!r}"),
+    "task": (
+        lambda v: isinstance(v, str) and v in OBSERVATION_LAYOUT,
+        " or ".join(OBSERVATION_LAYOUT),
+    ),
+    "observation_size": (
+        lambda v: _is_int(v) and 0 < v <= MAX_OBSERVATION_SIZE,
+        f"an integer 1…{MAX_OBSERVATION_SIZE}",
+    ),
+    "observation_layout": (_is_str_list, "a list of strings"),
+    "features": (lambda v: isinstance(v, dict), "a mapping of the feature parameters"),
+    "lidar_profile": (lambda v: isinstance(v, str) and bool(v), "a LiDAR profile name"),
+    "decision_hz": (lambda v: _is_int(v) and 0 < v <= 1000, "an integer rate 1…1000 Hz"),
+    "action_scale_mps2": (
+        lambda v: _is_number(v) and v > 0,
+        "a positive number of m/s²",
+    ),
+    "preset": (lambda v: isinstance(v, str), "a preset name"),
+    "stage": (lambda v: _is_int(v) and v >= 1, "a stage number ≥ 1"),
+    "steps": (lambda v: _is_int(v) and v >= 0, "a step count ≥ 0"),
+    "seed": (_is_int, "an integer"),
+    "versions": (_is_str_dict, "a mapping of package names to versions"),
+}
+_FEATURE_TESTS: dict[str, tuple[Callable[[Any], bool], str]] = {
+    f.name: (_is_int, "an integer") if f.type in ("int", int) else (_is_number, "a number")
+    for f in fields(FeatureParams)
+}
+
+
+def check_metadata(metadata: Any, source: str = "policy") -> FeatureParams:
+    """Check a policy file's metadata against ``METADATA_SCHEMA``; return its features.
+
+    Raises:
+        PolicyError: one line naming ``source``, the key and what it must be: a missing key,
+            one of a wrong type or value, an unknown or missing feature parameter, feature
+            values ``FeatureParams`` refuses, an observation size that is not the task's.
+    """
+    if not isinstance(metadata, dict):
+        raise PolicyError(f"{source}: its metadata is not a mapping of keys")
+    if metadata.get("format") != FORMAT:
+        raise PolicyError(
+            f"{source}: a TorchScript file without rmfcli metadata ({FORMAT}); export it with "
+            "`rmfcli train`"
+        )
+    for key, (test, what) in METADATA_SCHEMA.items():
+        if key not in metadata:
+            raise PolicyError(f"{source}: its metadata lacks {key!r} ({what})")
+        if not test(metadata[key]):
+            raise PolicyError(
+                f"{source}: metadata {key} must be {what}, got {_short(metadata[key])}"
+            )
+    feats = metadata["features"]
+    unknown = sorted(str(k) for k in feats if k not in _FEATURE_TESTS)
+    if unknown:
+        raise PolicyError(
+            f"{source}: unknown feature parameter {', '.join(unknown)} (known: "
+            f"{', '.join(_FEATURE_TESTS)})"
+        )
+    for key, (test, what) in _FEATURE_TESTS.items():
+        if key not in feats:
+            raise PolicyError(f"{source}: its metadata features lack {key!r} ({what})")
+        if not test(feats[key]):
+            raise PolicyError(
+                f"{source}: metadata features.{key} must be {what}, got {_short(feats[key])}"
+            )
+    try:
+        features = FeatureParams.from_dict(feats)
+    except RmfError as err:
+        raise PolicyError(f"{source}: metadata features: {err}") from None
+    task = metadata["task"]
+    want = 6 + (features.size if task == "oa" else 1)
+    if metadata["observation_size"] != want:
+        raise PolicyError(
+            f"{source}: metadata observation_size {metadata['observation_size']} is not the "
+            f"{task} task's {want} ({' + '.join(OBSERVATION_LAYOUT[task])})"
+        )
+    return features
+
+
+def _short(value: Any) -> str:
+    text = repr(value)
+    return f"{type(value).__name__} {text if len(text) <= 40 else text[:37] + '…'}"
 
 
 def package_versions() -> dict[str, str]:
@@ -87,11 +203,14 @@ def save_policy(module: Any, metadata: dict[str, Any], path: str | Path) -> Path
     """Write a TorchScript module and its metadata atomically."""
     import torch
 
+    from rmfcli.outputs import atomic_path
+
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".part")
-    torch.jit.save(module, str(tmp), _extra_files={METADATA_FILE: json.dumps(metadata, indent=2)})
-    os.replace(tmp, path)
+    with atomic_path(path) as tmp:
+        torch.jit.save(
+            module, str(tmp), _extra_files={METADATA_FILE: json.dumps(metadata, indent=2)}
+        )
     return path
 
 
@@ -147,10 +266,11 @@ class Policy:
 
 
 def load_policy(path: str | Path) -> Policy:
-    """Load a ``policy.pt``.
+    """Load a ``policy.pt`` and check it (module doc): metadata, then a trial forward pass.
 
     Raises:
-        PolicyError: for a missing file or one that is no rmfcli policy.
+        PolicyError: for a missing file, one that is no rmfcli policy, metadata that breaks
+            the schema, or a module that fails on, or does not fit, its observation.
     """
     import torch
 
@@ -165,21 +285,51 @@ def load_policy(path: str | Path) -> Policy:
         module = torch.jit.load(str(path), map_location="cpu", _extra_files=extra)
     except Exception as err:  # torch raises RuntimeError / ValueError / pickle errors alike
         raise PolicyError(f"{path}: not a TorchScript policy file ({type(err).__name__})") from None
+    text = extra[METADATA_FILE]
     try:
-        metadata = json.loads(extra[METADATA_FILE])
-    except json.JSONDecodeError:
-        metadata = {}
-    if metadata.get("format") != FORMAT:
+        metadata = json.loads(text) if text else {}
+    # ValueError: not JSON, not UTF-8, or an integer past Python's 4,300 digits.
+    except (ValueError, RecursionError) as err:
         raise PolicyError(
-            f"{path}: a TorchScript file without rmfcli metadata; export it with `rmfcli train`"
-        )
+            f"{path}: its rmfcli metadata ({METADATA_FILE}) is not readable JSON "
+            f"({type(err).__name__}); export the policy again with `rmfcli train`"
+        ) from None
+    check_metadata(metadata, str(path))
     module.eval()
     policy = Policy(module=module, metadata=metadata, path=path)
+    size = int(metadata["observation_size"])
+    _trial_forward(module, size, path)
     # TorchScript's profiling executor optimises a module over its first calls (tens of ms
     # each); run them here so that no flight counts them as decision time.
-    size = int(metadata.get("observation_size", 0))
-    if size > 0:
-        for _ in range(3):
-            policy(np.zeros((1, size), dtype=np.float32))
-            policy(np.zeros(size, dtype=np.float32))
+    for _ in range(3):
+        policy(np.zeros((1, size), dtype=np.float32))
+        policy(np.zeros(size, dtype=np.float32))
     return policy
+
+
+def _trial_forward(module: Any, size: int, path: Path) -> None:
+    """One forward pass on a (1, size) zero observation: it must give (1, 3) finite actions."""
+    import torch
+
+    try:
+        with torch.no_grad():
+            out = module(torch.zeros((1, size), dtype=torch.float32))
+    # The module is the file's code: whatever it raises is the file's fault, reported as such.
+    except Exception as err:
+        lines = [line.strip() for line in str(err).splitlines() if line.strip()]
+        why = lines[-1] if lines else type(err).__name__
+        raise PolicyError(
+            f"{path}: the policy fails on an observation of {size} numbers, the size its "
+            f"metadata gives ({why})"
+        ) from None
+    if not isinstance(out, torch.Tensor):
+        raise PolicyError(
+            f"{path}: the policy returns {type(out).__name__}, not a tensor of actions"
+        )
+    if tuple(out.shape) != (1, 3):
+        raise PolicyError(
+            f"{path}: the policy maps a (1, {size}) observation to shape {tuple(out.shape)}, "
+            "not to (1, 3) actions"
+        )
+    if not bool(torch.isfinite(out).all()):
+        raise PolicyError(f"{path}: the policy returns non-finite actions on a zero observation")

@@ -10,13 +10,12 @@ Entity paths form a scene graph in {w}:
 * ``plots/...`` scalar series (actions, rewards, distances), sent as columns at the end.
 
 One timeline, ``sim_time`` (seconds of simulated or recorded time), per recording. A
-recording is written to ``<path>.part`` and renamed only when it closes cleanly, so a failed run
-never leaves a half-written ``.rrd``.
+recording is written beside its path (``rmfcli.outputs.PendingOutput``) and renamed only when it
+closes cleanly, so a failed or interrupted run never leaves a half-written ``.rrd``.
 """
 
 from __future__ import annotations
 
-import os
 from collections import defaultdict
 from collections.abc import Callable
 from pathlib import Path
@@ -127,11 +126,13 @@ class RerunRecorder:
         import rerun as rr
 
         self._rr = rr
+        from rmfcli.outputs import PendingOutput
+
         self.path = Path(path)
-        self._part = self.path.with_name(self.path.name + ".part")
         self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._pending = PendingOutput(self.path)
         self._rec = rr.RecordingStream(application)
-        self._rec.save(str(self._part))
+        self._rec.save(str(self._pending.tmp))
         self._features = features or FeatureParams()
         self.cloud_every = max(1, int(cloud_every))
         self._steps = 0
@@ -256,9 +257,8 @@ class RerunRecorder:
         rec.flush()
         rec.disconnect()
         if ok:
-            os.replace(self._part, self.path)
-            return self.path
-        self._part.unlink(missing_ok=True)
+            return self._pending.commit()
+        self._pending.discard()
         return None
 
 

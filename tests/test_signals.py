@@ -1,0 +1,42 @@
+"""SIGTERM is handled as Ctrl-C is: the command stops, leaves nothing half-written, exits 143."""
+
+from __future__ import annotations
+
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import bag_fixtures as fx
+import pytest
+
+pytestmark = pytest.mark.slow
+
+
+def test_sigterm_during_filter_leaves_no_part_files(tmp_path: Path) -> None:
+    bag = fx.write_slow_ros1(tmp_path / "in.bag")
+    before = bag.read_bytes()
+    out = tmp_path / "out"
+    out.mkdir()
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "rmfcli", "filter", str(bag), "--sor-k", "100",
+         "-o", str(out / "m.bag"), "--record", str(out / "m.rrd"), "--json", str(out / "m.json")],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )  # fmt: skip
+    # Wait until the outputs are being written: their hidden .part folders exist.
+    deadline = time.monotonic() + 60
+    while not list(out.iterdir()) and proc.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert proc.poll() is None, f"filter ended before it could be stopped: {proc.communicate()}"
+    assert any(p.name.endswith(".part") for p in out.iterdir())
+    time.sleep(0.3)  # into the scans
+    proc.send_signal(signal.SIGTERM)
+    stdout, stderr = proc.communicate(timeout=30)
+    assert proc.returncode == 143, (stdout, stderr)
+    assert stderr.strip().splitlines()[-1] == "rmfcli: error: terminated (SIGTERM)"
+    assert "Traceback" not in stderr
+    assert list(out.iterdir()) == []  # no output, no .part folder
+    assert bag.read_bytes() == before
