@@ -1,4 +1,5 @@
-"""Commands on worlds: ``worlds`` (list the bundled ones) and ``worlds show NAME|FILE``."""
+"""Commands on worlds: ``worlds`` (list the bundled ones), ``worlds show NAME|FILE`` and
+``worlds generate KIND`` (a tunnel, mine or shaft of rock, written as a world file)."""
 
 from __future__ import annotations
 
@@ -8,7 +9,7 @@ from typing import TYPE_CHECKING, Any
 
 import click
 
-from rmfcli.cli import cli, user_errors
+from rmfcli.cli import cli, output_file, user_errors
 
 if TYPE_CHECKING:
     from rmfcli.sim.world import World
@@ -27,11 +28,14 @@ def world_summary(world: World) -> dict[str, Any]:
     import numpy as np
 
     from rmfcli.sim.clearance import world_distance
+    from rmfcli.sim.world import MeshSolid
 
     lo, hi = world.extent()
     pts = np.vstack([np.asarray(world.spawn, dtype=np.float64)[None], world.waypoint_array()])
     clearance = world_distance(pts, world)
-    counts = Counter(type(o).__name__.lower() for o in world.obstacles)
+    counts = Counter(
+        "mesh" if isinstance(o, MeshSolid) else type(o).__name__.lower() for o in world.obstacles
+    )
     return {
         "name": world.name,
         "source": world.source,
@@ -136,7 +140,7 @@ def show_cmd(world: str, plot_path: Path | None, lidar_profile: str, as_json: bo
     table.add_column("value")
     table.add_row("source", summary["source"] or "—")
     obstacles = summary["obstacles"]
-    plural = {"box": "boxes", "cylinder": "cylinders", "pyramid": "pyramids"}
+    plural = {"box": "boxes", "cylinder": "cylinders", "pyramid": "pyramids", "mesh": "meshes"}
     kinds = ", ".join(f"{n} {plural[k] if n != 1 else k}" for k, n in obstacles.items())
     table.add_row("obstacles", f"{len(w.obstacles)} primitives" + (f" ({kinds})" if kinds else ""))
     table.add_row(
@@ -166,6 +170,107 @@ def show_cmd(world: str, plot_path: Path | None, lidar_profile: str, as_json: bo
         f"{view['profile']}: {view['returns']} of {view['rays']} rays return, nearest "
         f"{view['nearest_m']:.2f} m",
     )
+    if plot_path is not None:
+        table.add_row("plot", str(plot_path))
+    Console().print(table)
+
+
+@worlds_group.command("generate")
+@click.argument("kind")
+@click.option(
+    "--seed",
+    type=int,
+    required=True,
+    help="Any integer; with KIND and --difficulty it fixes the world.",
+)
+@click.option(
+    "--difficulty",
+    type=float,
+    default=0.5,
+    show_default=True,
+    help="0 (wide passages, no clutter) … 1 (narrower, much clutter).",
+)
+@click.option(
+    "-o",
+    "--output",
+    type=click.Path(dir_okay=False, path_type=Path),
+    required=True,
+    callback=output_file(".yaml", ".yml"),
+    help="The world file to write (.yaml); the rock's mesh goes beside it as a .ply.",
+)
+@click.option(
+    "--plot",
+    "plot_path",
+    type=click.Path(dir_okay=False, path_type=Path),
+    default=None,
+    callback=output_file(".png"),
+    help="Also save a top and a side view of the world as this PNG.",
+)
+@click.option("--json", "as_json", is_flag=True, help="Print JSON instead of a table.")
+@user_errors
+def generate_cmd(
+    kind: str, seed: int, difficulty: float, output: Path, plot_path: Path | None, as_json: bool
+) -> None:
+    """Generate a confined world of KIND (tunnel, mine or shaft) and write it to -o.
+
+    Rock carved around passages with bends, junctions, rooms and raises, clutter that grows
+    with --difficulty (hanging rocks, fallen blocks, props, pipes, cables, narrowings,
+    doorways) and planner-like waypoints every 5–10 m (docs/worlds.md). The same KIND,
+    --seed and --difficulty always give the same world; `rmfcli worlds show FILE` checks it.
+    """
+    from rmfcli.outputs import check_distinct
+    from rmfcli.sim.generate import check_generate_args, generate
+    from rmfcli.sim.world_file import save_world
+
+    check_generate_args(kind, difficulty)
+    # The rock's .ply beside -o cannot be the .png of --plot: only these two can clash.
+    check_distinct({}, [("-o", output), ("--plot", plot_path)])
+    g = generate(kind, seed, difficulty)
+    files = save_world(
+        g.world,
+        output,
+        header=f"rmfcli worlds generate {kind} --seed {seed} --difficulty {difficulty:g}",
+    )
+    if plot_path is not None:
+        from rmfcli.sim.world_plot import plot_world
+
+        plot_world(g.world, plot_path, side_view=True)
+    summary: dict[str, Any] = {
+        "name": g.world.name,
+        "kind": kind,
+        "seed": seed,
+        "difficulty": difficulty,
+        "files": [str(f) for f in files],
+        "rock_triangles": len(g.rock.triangles),
+        "clutter": g.clutter,
+        "waypoints": len(g.world.waypoints),
+        "route_length_m": round(route_length_m(g.world), 2),
+        "seconds": round(g.seconds, 3),
+    }
+    if plot_path is not None:
+        summary["plot"] = str(plot_path)
+    if as_json:
+        import json
+
+        click.echo(json.dumps(summary, indent=2))
+        return
+    from rich.console import Console
+    from rich.table import Table
+
+    table = Table(title=f"world {g.world.name}", title_justify="left", show_header=False)
+    table.add_column("what")
+    table.add_column("value")
+    table.add_row("files", ", ".join(summary["files"]))
+    table.add_row("rock", f"{summary['rock_triangles']:,} triangles")
+    placed = {k: n for k, n in g.clutter.items() if n and k != "removed"}
+    table.add_row(
+        "clutter", ", ".join(f"{n} {k.replace('_', ' ')}" for k, n in placed.items()) or "none"
+    )
+    table.add_row(
+        "waypoints",
+        f"{summary['waypoints']}, {summary['route_length_m']:.1f} m (spawn → goal, straight legs)",
+    )
+    table.add_row("generated in", f"{g.seconds:.2f} s")
     if plot_path is not None:
         table.add_row("plot", str(plot_path))
     Console().print(table)
