@@ -98,11 +98,15 @@ class ConfinedConfig:
         lidar_noise: ``LidarNoise`` fields for this stage (over ``TrainConfig.lidar_noise``).
         randomisation: ``Randomisation`` fields (force disturbance, action latency, LiDAR
             mounting) for this stage.
+        q_weight: α of the actor's Q term in this stage (None: ``algo.q_weight``). The
+            privileged expert is right where the critic, fitting sparse goals in cluttered
+            rock, is not yet: a small α leaves the expert term in charge (DAgger).
     """
 
     privileged_expert: bool = True
     lidar_noise: dict[str, float] = field(default_factory=dict)
     randomisation: dict[str, float] = field(default_factory=dict)
+    q_weight: float | None = None
 
 
 @dataclass(frozen=True)
@@ -224,6 +228,7 @@ def config_from_dict(data: dict[str, Any]) -> TrainConfig:
 # wanders, up to one decision of latency, the LiDAR up to 3 cm and 2° off its nominal mount.
 DEFAULT_CONFINED = ConfinedConfig(
     privileged_expert=True,
+    q_weight=0.05,
     lidar_noise={"range_std_m": 0.02, "dropout_prob": 0.05, "spurious_prob": 0.0002},
     randomisation={
         "force_max_n": 0.3,

@@ -97,7 +97,9 @@ def _export(model: Any, cfg: TrainConfig, env_cfg: Any, stage: int, path: Path) 
 
 
 def _init_policy(path: Path, cfg: TrainConfig, env_cfg: Any) -> Any:
-    """The ``--init`` policy, loaded and checked against the controller being trained."""
+    """The ``--init`` policy, loaded and checked against the controller being trained — its
+    task, features and network — before anything is written (a refused ``--init`` leaves no
+    run folder)."""
     from rmfcli.rl.policy_file import load_policy
 
     if not path.is_file():
@@ -108,14 +110,62 @@ def _init_policy(path: Path, cfg: TrainConfig, env_cfg: Any) -> Any:
         env_cfg.features if cfg.controller == "oa" else None,
         source=f"the {cfg.controller} controller being trained",
     )
+    _check_actor_fits(policy, path, cfg, env_cfg)
     return policy
+
+
+def _actor_parts(policy: Any, path: Path | None) -> tuple[dict[str, Any], Any]:
+    """The actor network's weights and the normaliser's ``inv_scale`` of a policy exported by
+    ``rmfcli train`` (``rl.networks.ExportedActor``).
+
+    Raises:
+        PolicyError: a TorchScript module of another shape (rmfcli metadata on a module that
+            is no ``ExportedActor``: no ``mu`` network or no normaliser scale).
+    """
+    import torch
+
+    try:
+        state = dict(policy.module.mu.state_dict())
+        inv_scale = policy.module.normalizer.inv_scale
+    except (AttributeError, RuntimeError):  # TorchScript raises either for a missing attribute
+        inv_scale = None
+    if not isinstance(inv_scale, torch.Tensor):
+        raise PolicyError(
+            f"--init {path}: not an actor exported by `rmfcli train` (no mu network and "
+            "normalizer in the module); give the policy.pt of an rmfcli run"
+        )
+    return state, inv_scale
+
+
+def _layers(shapes: dict[str, tuple[int, ...]]) -> str:
+    """``30 → 128 → 128 → 3`` from a ``nn.Sequential`` MLP's weight shapes."""
+    weights = [shape for key, shape in shapes.items() if key.endswith("weight") and len(shape) == 2]
+    return " → ".join(str(n) for n in [weights[0][1], *(w[0] for w in weights)]) if weights else "?"
+
+
+def _check_actor_fits(policy: Any, path: Path, cfg: TrainConfig, env_cfg: Any) -> None:
+    """Refuse an ``--init`` actor whose network is not the one this preset builds (the
+    stable-baselines3 actor MLP of ``cfg.algo.net_arch``): compared by shapes, layer by layer."""
+    import torch
+    from stable_baselines3.common.torch_layers import create_mlp
+
+    state, inv_scale = _actor_parts(policy, path)
+    size = int(env_cfg.observation_size)
+    layers = create_mlp(size, 3, list(cfg.algo.net_arch), torch.nn.ReLU, squash_output=True)
+    want = {k: tuple(v.shape) for k, v in torch.nn.Sequential(*layers).state_dict().items()}
+    have = {k: tuple(v.shape) for k, v in state.items()}
+    if have != want or tuple(inv_scale.shape) != (size,):
+        raise PolicyError(
+            f"--init {path}: its actor network ({_layers(have)}) does not fit this preset's "
+            f"({_layers(want)}); train with the preset it came from, or without --init"
+        )
 
 
 def _init_from_policy(model: Any, policy: Any, path: Path | None) -> None:
     """Copy a loaded policy's actor weights into ``model`` (actor and its target)."""
     import torch
 
-    state = dict(policy.module.mu.state_dict())
+    state, inv_scale = _actor_parts(policy, path)
     try:
         model.actor.mu.load_state_dict(state)
         model.actor_target.mu.load_state_dict(state)
@@ -124,7 +174,7 @@ def _init_from_policy(model: Any, policy: Any, path: Path | None) -> None:
             f"{path}: its network does not fit this preset's ({err.__class__.__name__})"
         ) from None
     with torch.no_grad():
-        model.actor.features_extractor.inv_scale.copy_(policy.module.normalizer.inv_scale)
+        model.actor.features_extractor.inv_scale.copy_(inv_scale)
 
 
 def expert_actions(venv: Any, expert: Any, obs: np.ndarray) -> np.ndarray:
@@ -133,6 +183,16 @@ def expert_actions(venv: Any, expert: Any, obs: np.ndarray) -> np.ndarray:
     if expert is not None:
         return np.asarray(expert(obs), dtype=np.float32)
     return np.stack(venv.env_method("expert_action")).astype(np.float32)
+
+
+def stage_q_weight(cfg: TrainConfig, stage: int) -> float:
+    """α of the actor's Q term in ``stage``: the confined stage's own where it has one."""
+    from rmfcli.sim.stages import get_stage
+
+    confined = cfg.controller == "oa" and get_stage(stage).confined
+    if confined and cfg.confined.q_weight is not None:
+        return cfg.confined.q_weight
+    return cfg.algo.q_weight
 
 
 def collect_demonstrations(
@@ -223,7 +283,7 @@ def train(
     import torch
     from stable_baselines3.common.logger import configure
 
-    from rmfcli.bags.output import atomic_path, write_json
+    from rmfcli.outputs import atomic_path, write_json, write_text
     from rmfcli.rl.callbacks import Checkpoint, EpochStats, save_checkpoint
     from rmfcli.rl.curves import plot_curves
     from rmfcli.rl.evaluation import evaluate
@@ -246,7 +306,7 @@ def train(
             raise ConfigError(
                 f"{out} already holds a run; --resume {out} to continue it, or choose another --out"
             )
-        (out / "config.yaml").write_text(yaml.safe_dump(resolved_config(cfg), sort_keys=False))
+        write_text(out / "config.yaml", yaml.safe_dump(resolved_config(cfg), sort_keys=False))
     logger = configure(str(out / "logs"), ["csv", "tensorboard"])
     results: list[StageResult] = []
     model: Any = None
@@ -276,9 +336,10 @@ def train(
                 _init_from_policy(model, init, init_policy)
         else:
             model.set_env(venv)
+        if hasattr(model, "expert"):  # also on --resume: the expert is not pickled
+            model.expert = expert
+            model.q_weight = stage_q_weight(cfg, stage)
         if fresh_stage:
-            if hasattr(model, "expert"):
-                model.expert = expert
             if index > 0 and not cfg.keep_buffer:
                 model.replay_buffer.reset()
             model.set_logger(logger)

@@ -271,14 +271,14 @@ class RmfEnv(gym.Env[npt.NDArray[np.float32], npt.NDArray[np.float32]]):
                 self._steps_since_shuffle = 0
                 self._needs_shuffle = False
             assert self.world is not None
-            if self._confined and self.world.waypoints:  # a generated world: one of its legs
-                spawn, goal = random_leg(self.world, rng)
+            if self._confined and self.world.waypoints:  # a generated world: legs of its route
+                spawn, self._waypoints = random_leg(self.world, rng)
             else:
                 low_goals = LOW_GOAL_FRACTION if (cfg.task == "oa" and cfg.stage == 1) else 0.0
                 delta_max = STAGES[4].delta_max_m if self._confined else self._delta_max_m
                 spawn, goal = random_spawn_goal(self.world, delta_max, rng, low_goals)
-            self._waypoints = goal[None, :]
-            time_limit_s = cfg.episode_s
+                self._waypoints = goal[None, :]
+            time_limit_s = cfg.episode_s * len(self._waypoints)
         self._max_steps = max(1, round(time_limit_s * cfg.decision_hz))
         self._waypoint_index = 0
         self._previous_waypoint = spawn.copy()
@@ -332,6 +332,8 @@ class RmfEnv(gym.Env[npt.NDArray[np.float32], npt.NDArray[np.float32]]):
             near = float(np.linalg.norm(goal_error)) < WAYPOINT_RADIUS_M
             if near and is_last:
                 reached = float(np.linalg.norm(state.velocity)) < GOAL_SPEED_MPS
+        elif not is_last:  # a confined-stage route: its waypoints are passed as a world's are
+            near = float(np.linalg.norm(goal_error)) < WAYPOINT_RADIUS_M
         else:
             p = self.reward_params
             reached = goal_reached(goal_error, state.velocity, p.delta_r_m, p.delta_v_mps)
@@ -355,7 +357,7 @@ class RmfEnv(gym.Env[npt.NDArray[np.float32], npt.NDArray[np.float32]]):
                 collision=collision or out_of_bounds,
                 params=self.reward_params,
             )
-        if self._fixed_world is not None and not is_last and near and not collision:
+        if not is_last and near and not collision:
             self._previous_waypoint = self.goal.copy()
             self._waypoint_index += 1
         terminated = collision or reached or out_of_bounds

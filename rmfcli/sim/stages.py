@@ -7,8 +7,8 @@ and the goal lies within δ_max of the spawn.
 
 Stages 1–4 are the thesis'. Stage 5 (the project's, docs/training.md) is confined space: each
 epoch a generated tunnel, mine or shaft (``rmfcli.sim.generate``) of random difficulty, each
-episode one leg of its planner-like waypoints — from a waypoint to the next or the previous
-one, the way a mission flies them. World seeds of training stay below
+episode one to three consecutive legs of its planner-like route, either way along it, the way
+a mission flies them (a waypoint is passed within δ_r = 0.45 m, as in the worlds). World seeds of training stay below
 ``TRAINING_WORLD_SEEDS``; the benchmark suites use seeds above it.
 """
 
@@ -88,6 +88,8 @@ TRAINING_WORLD_SEEDS = 1_000_000
 # Part of the confined stage's epochs flown in a stage-4 layout instead, so that the open
 # fields of the thesis' worlds are not forgotten while confined space is learnt.
 OPEN_LAYOUT_FRACTION = 0.25
+# A confined-stage episode flies 1 to this many consecutive legs of the route.
+MAX_LEGS = 3
 # Jitter of a leg's start around its waypoint, metres (kept ``SPAWN_CLEARANCE_M`` from rock).
 LEG_START_JITTER_M = 0.5
 
@@ -177,15 +179,20 @@ def _free(points: np.ndarray, world: World) -> np.ndarray:
 
 
 def random_leg(world: World, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
-    """A start near one of ``world``'s route points (its spawn, then its waypoints) and the next
-    or the previous one as the goal: one leg of the route, flown either way."""
+    """A start near one of ``world``'s route points (its spawn, then its waypoints) and the
+    next one to ``MAX_LEGS`` of them, either way along the route: (3,) start and (k, 3)
+    waypoints, metres, {w}. Several legs teach what a mission needs and one leg does not: to
+    pass a waypoint at speed and turn to the next."""
     route = np.vstack([np.asarray(world.spawn, dtype=np.float64), world.waypoint_array()])
-    i = int(rng.integers(len(route) - 1))
-    start, goal = (route[i], route[i + 1]) if rng.random() < 0.5 else (route[i + 1], route[i])
+    if rng.random() < 0.5:
+        route = route[::-1]
+    legs = min(int(rng.integers(1, MAX_LEGS + 1)), len(route) - 1)
+    i = int(rng.integers(len(route) - legs))
+    start, goals = route[i], route[i + 1 : i + 1 + legs]
     jitter = rng.uniform(-LEG_START_JITTER_M, LEG_START_JITTER_M, (64, 3))
     candidates = np.vstack([start + jitter, start[None]])
     free = np.flatnonzero(_free(candidates, world))
-    return candidates[free[0] if len(free) else -1].copy(), goal.copy()
+    return candidates[free[0] if len(free) else -1].copy(), goals.copy()
 
 
 def random_spawn_goal(
