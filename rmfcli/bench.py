@@ -389,17 +389,15 @@ def markdown(result: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
-def write(result: dict[str, Any], json_path: Path, markdown_path: Path | None) -> None:
-    from rmfcli.bags.output import write_text
+def write(result: dict[str, Any], json_path: Path | None, markdown_path: Path | None) -> None:
+    """The JSON and the Markdown report, each where it is asked for (None: not written), each
+    atomically; no folder is made (``rmfcli bench`` checks them before measuring)."""
+    from rmfcli.outputs import write_text
 
-    for path, text in (
-        (json_path, json.dumps(result, indent=2)),
-        (markdown_path, markdown(result) if markdown_path else None),
-    ):
-        if path is None or text is None:
-            continue
-        path.parent.mkdir(parents=True, exist_ok=True)
-        write_text(path, text)
+    if json_path is not None:
+        write_text(json_path, json.dumps(result, indent=2))
+    if markdown_path is not None:
+        write_text(markdown_path, markdown(result))
 
 
 THESIS_ONBOARD_DECISION_MS = 150.0
@@ -467,18 +465,20 @@ def bench_replay(repeats: int = 200) -> dict[str, Any]:
 
 
 def _bench_actor(params: Any) -> tuple[Any, str]:
-    """``policies/oa.pt`` where it exists, else an untrained actor of the same shape (2 × 64,
-    TorchScript): the time of a forward pass does not depend on the weights."""
+    """The shipped obstacle-avoidance policy (``rmfcli.policies``, found from any folder), else
+    an untrained actor of the same shape (2 × 64, TorchScript): the time of a forward pass
+    does not depend on the weights."""
     import torch
     from torch import nn
 
+    from rmfcli.policies import shipped_policy
     from rmfcli.rl.networks import ExportedActor
     from rmfcli.rl.policy_file import Policy, load_policy
 
     torch.set_num_threads(1)
-    trained = Path("policies/oa.pt")
+    trained = shipped_policy("oa")
     if trained.is_file():
-        return load_policy(trained), str(trained)
+        return load_policy(trained), "policies/oa.pt"
     n = 6 + params.size
     mu = nn.Sequential(
         nn.Linear(n, 64), nn.ReLU(), nn.Linear(64, 64), nn.ReLU(), nn.Linear(64, 3), nn.Tanh()

@@ -44,8 +44,24 @@ def fail(message: str, code: int = EXIT_USAGE) -> None:
     sys.exit(code)
 
 
+def _interruption(err: BaseException) -> KeyboardInterrupt | None:
+    """The Ctrl-C or SIGTERM behind ``err``, if one is in its chain: an extension module hit
+    by it while it initialises re-raises it as its own error (pybind11's ``ImportError:
+    initialization failed``, with the interrupt as its cause)."""
+    seen: set[int] = set()
+    cause: BaseException | None = err
+    while cause is not None and id(cause) not in seen:
+        if isinstance(cause, KeyboardInterrupt):
+            return cause
+        seen.add(id(cause))
+        cause = cause.__cause__ or cause.__context__
+    return None
+
+
 def user_errors(func: F) -> F:
-    """Turn the library's ``RmfError`` (and a missing file) into one line and exit code 2."""
+    """Turn the library's ``RmfError`` (and a missing file) into one line and exit code 2;
+    Ctrl-C and SIGTERM into one line and 130 / 143, also where an extension module turned
+    them into an error of its own."""
 
     @functools.wraps(func)
     def wrapper(*args: Any, **kwargs: Any) -> Any:
@@ -60,6 +76,13 @@ def user_errors(func: F) -> F:
         except Terminated:
             fail("terminated (SIGTERM)", code=EXIT_TERMINATED)
         except KeyboardInterrupt:
+            fail("interrupted", code=EXIT_INTERRUPTED)
+        except Exception as err:
+            interrupt = _interruption(err)
+            if interrupt is None:
+                raise
+            if isinstance(interrupt, Terminated):
+                fail("terminated (SIGTERM)", code=EXIT_TERMINATED)
             fail("interrupted", code=EXIT_INTERRUPTED)
 
     return wrapper  # type: ignore[return-value]

@@ -131,7 +131,14 @@ def uses_collision_free_waypoints(spec: ControllerSpec, requested: bool) -> bool
 
 
 def world_summary(runs: Sequence[FlightResult]) -> dict[str, Any]:
-    """Per-world (or overall) figures over episodes; distances in metres, times in seconds."""
+    """Per-world (or overall) figures over episodes; distances in metres, times in seconds.
+
+    ``successes``, ``collisions``, ``out_of_bounds``, ``errors`` (the controller raised or
+    gave a non-finite action) and ``timeouts`` add up to ``episodes``: each episode counts
+    once, by its ``FlightResult.outcome`` (a collision ends an episode, so ``collisions`` —
+    episodes that touched a solid — is the same count but for one that touched it on the step
+    it reached the goal).
+    """
 
     def mean(values: Sequence[float]) -> float | None:
         finite = [v for v in values if math.isfinite(v)]
@@ -144,7 +151,9 @@ def world_summary(runs: Sequence[FlightResult]) -> dict[str, Any]:
         "success_rate": round(sum(r.success for r in runs) / n, 4) if n else 0.0,
         "successes": sum(r.success for r in runs),
         "collisions": sum(r.collision for r in runs),
-        "timeouts": sum(not r.success and not r.collision for r in runs),
+        "out_of_bounds": sum(r.outcome == "out_of_bounds" for r in runs),
+        "errors": sum(r.outcome == "error" for r in runs),
+        "timeouts": sum(r.outcome == "timeout" for r in runs),
         "waypoints_reached": mean([r.waypoints_reached for r in runs]),
         "waypoints_total": runs[0].waypoints_total if runs else 0,
         "time_s": mean([r.time_s for r in runs]),
@@ -159,10 +168,10 @@ def world_summary(runs: Sequence[FlightResult]) -> dict[str, Any]:
 
 
 def _run_dict(r: FlightResult, seed: int) -> dict[str, Any]:
-    outcome = "success" if r.success else ("collision" if r.collision else "timeout")
     return {
         "seed": seed,
-        "outcome": outcome,
+        "outcome": r.outcome,
+        "error": r.error,
         "waypoints_reached": r.waypoints_reached,
         "time_s": round(r.time_s, 3),
         "path_length_m": round(r.path_length_m, 3),

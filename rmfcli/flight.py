@@ -2,6 +2,11 @@
 
 Shared by ``demo``, ``evaluate`` and the tests: the controller is anything that maps an
 observation to an action (a ``PotentialFieldController``, a loaded policy).
+
+An episode ends in one of ``OUTCOMES`` (``FlightResult.outcome``): the goal reached, a
+collision, out of the world's bounds (the environment's ``info["out_of_bounds"]``), a
+controller error — it raised, or returned anything but 3 finite numbers, which are never
+flown — or the time limit.
 """
 
 from __future__ import annotations
@@ -18,6 +23,8 @@ import numpy.typing as npt
 from rmfcli.viz.rerun_log import NullRecorder, Recorder
 
 Controller = Callable[[npt.NDArray[np.float32]], npt.NDArray[np.floating[Any]]]
+
+OUTCOMES = ("success", "collision", "out_of_bounds", "error", "timeout")
 
 
 @dataclass
@@ -38,6 +45,9 @@ class FlightResult:
             the reference polyline, metres (NaN when no reference was given).
         collision_steps: steps at which the RMF touched something (or, in a replay, came
             within its radius of a recorded point; a replay does not stop there).
+        out_of_bounds: the episode ended outside the world's extent (or a training arena).
+        error: why the controller failed — it raised, or its action was not 3 finite
+            numbers — ending the episode before that action was flown; None when it did not.
     """
 
     success: bool
@@ -53,6 +63,53 @@ class FlightResult:
     mean_path_deviation_m: float = math.nan
     max_path_deviation_m: float = math.nan
     collision_steps: list[int] = field(default_factory=list)
+    out_of_bounds: bool = False
+    error: str | None = None
+
+    @property
+    def outcome(self) -> str:
+        """One of ``OUTCOMES``: an error first (the episode did not finish), then success,
+        collision, out of bounds, and a timeout for an episode that ended otherwise."""
+        if self.error is not None:
+            return "error"
+        if self.success:
+            return "success"
+        if self.collision:
+            return "collision"
+        return "out_of_bounds" if self.out_of_bounds else "timeout"
+
+
+class ControllerError(Exception):
+    """A controller gave no usable action; ``fly_episode`` ends the episode as an error."""
+
+
+def _message(err: BaseException) -> str:
+    """One line for a controller's exception: TorchScript puts its reason on the last line of
+    a long message (with the scripted code's traceback above it)."""
+    lines = [line.strip() for line in str(err).splitlines() if line.strip()]
+    text = f"{type(err).__name__}: {lines[-1]}" if lines else type(err).__name__
+    return text if len(text) <= 300 else text[:297] + "…"
+
+
+def checked_action(controller: Controller, obs: npt.NDArray[np.float32]) -> npt.NDArray[np.float32]:
+    """The controller's action for ``obs`` as (3,) float32, or a ``ControllerError`` saying
+    why there is none: it raised, or gave anything but 3 finite numbers (a NaN action flown on
+    would silently wreck the episode, and PyBullet with it)."""
+    try:
+        raw = controller(obs)
+        action = np.asarray(raw, dtype=np.float32)
+    except Exception as err:  # the controller is outside code (a policy file): any failure
+        raise ControllerError(f"the controller failed: {_message(err)}") from err
+    if action.size != 3:
+        raise ControllerError(
+            f"the controller returned shape {action.shape}, not an action of 3 numbers"
+        )
+    action = action.reshape(3)
+    if not np.isfinite(action).all():
+        raise ControllerError(
+            f"the controller returned a non-finite action {np.array2string(action)}"
+        )
+    return action
 
 
 def polyline_distance(
@@ -102,6 +159,10 @@ def fly_episode(
     extra data (a replay's recorded cloud) after each step. ``decision_ms`` is the controller's
     time plus, where the env reports it in ``info["features_ms"]``, the feature extraction.
     ``reference_path`` (P, 3), {w}, gives the path deviation figures.
+
+    A controller that raises, or returns anything but 3 finite numbers, ends the episode there
+    (``FlightResult.error``, outcome ``error``); that action is not flown. Ctrl-C and SIGTERM
+    (``KeyboardInterrupt``) still stop the whole run.
     """
     recorder = recorder or NullRecorder()
     obs, info = env.reset(seed=seed)
@@ -114,10 +175,15 @@ def fly_episode(
     total_reward = 0.0
     collision_steps: list[int] = []
     log_frame = getattr(env, "log_frame", None)
+    error: str | None = None
     done = False
     while not done:
         t0 = time.perf_counter()
-        action = np.asarray(controller(obs), dtype=np.float32)
+        try:
+            action = checked_action(controller, obs)
+        except ControllerError as failure:
+            error = f"step {steps + 1}: {failure}"
+            break
         decision_s += time.perf_counter() - t0
         obs, reward, terminated, truncated, info = env.step(action)
         steps += 1
@@ -150,7 +216,7 @@ def fly_episode(
         polyline_distance(trajectory, reference_path) if reference_path is not None else None
     )
     return FlightResult(
-        success=bool(info["reached"]),
+        success=error is None and bool(info["reached"]),
         collision=bool(collision_steps),
         waypoints_reached=int(info["waypoints_reached"]),
         waypoints_total=len(env.waypoints),
@@ -163,4 +229,6 @@ def fly_episode(
         mean_path_deviation_m=float(deviation.mean()) if deviation is not None else math.nan,
         max_path_deviation_m=float(deviation.max()) if deviation is not None else math.nan,
         collision_steps=collision_steps,
+        out_of_bounds=bool(info.get("out_of_bounds", False)),
+        error=error,
     )

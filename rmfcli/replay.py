@@ -61,6 +61,11 @@ COLLISION_RADIUS_M = 0.22
 NEAREST_POSE_WINDOW = 30
 TIME_PER_M_S = 3.0
 MIN_TIME_S = 30.0
+# The limits of a world file (docs/worlds.md) hold for a replay's waypoints too: no more than
+# this many, none farther than this from the first recorded pose (their frame's origin) — a
+# waypoint 10⁹ m off would give the flight a time limit of centuries.
+MAX_WAYPOINTS = 10_000
+MAX_WAYPOINT_DISTANCE_M = 1_000.0
 
 
 # -- waypoint files -----------------------------------------------------------------------------
@@ -76,7 +81,8 @@ def read_waypoint_file(path: str | Path) -> FloatArray:
         (W, 3) metres.
 
     Raises:
-        ConfigError: a missing or empty file, or a bad line (with its number).
+        ConfigError: a missing or empty file, a bad line (with its number), more than
+            ``MAX_WAYPOINTS`` waypoints or one beyond ``MAX_WAYPOINT_DISTANCE_M`` on an axis.
     """
     path = Path(path)
     if not path.is_file():
@@ -98,6 +104,13 @@ def read_waypoint_file(path: str | Path) -> FloatArray:
             raise ConfigError(f"{path}:{number}: not a number in {text!r}") from None
         if not all(math.isfinite(v) for v in xyz):
             raise ConfigError(f"{path}:{number}: coordinates must be finite, got {text!r}")
+        if max(abs(v) for v in xyz) > MAX_WAYPOINT_DISTANCE_M:
+            raise ConfigError(
+                f"{path}:{number}: {text!r} lies beyond {MAX_WAYPOINT_DISTANCE_M:g} m of the "
+                "first recorded pose; waypoints are metres in its frame"
+            )
+        if len(points) == MAX_WAYPOINTS:
+            raise ConfigError(f"{path}:{number}: more than {MAX_WAYPOINTS:,} waypoints")
         points.append(xyz)  # type: ignore[arg-type]
     if not points:
         raise ConfigError(f"{path}: no waypoints (one 'x y z' per line, # for comments)")
@@ -111,16 +124,25 @@ def waypoints_along(polyline: npt.ArrayLike, spacing_m: float) -> FloatArray:
         polyline: (P, 3) metres.
 
     Returns:
-        (W, 3) metres, W ≥ 1.
+        (W, 3) metres, 1 ≤ W ≤ ``MAX_WAYPOINTS``.
+
+    Raises:
+        ConfigError: a spacing that is not a positive finite number, or one that would give
+            more than ``MAX_WAYPOINTS`` waypoints along this polyline.
     """
-    if not spacing_m > 0:
-        raise ConfigError(f"--waypoint-spacing must be > 0 m, got {spacing_m}")
+    if not (spacing_m > 0 and math.isfinite(spacing_m)):
+        raise ConfigError(f"--waypoint-spacing must be a finite number > 0 m, got {spacing_m}")
     line = np.asarray(polyline, dtype=np.float64).reshape(-1, 3)
     seg = np.linalg.norm(np.diff(line, axis=0), axis=1)
     s = np.concatenate([[0.0], np.cumsum(seg)])
     total = float(s[-1])
     # A last interval shorter than half the spacing is merged into the one before it.
     count = max(0, math.floor((total - 0.5 * spacing_m) / spacing_m + 1e-9))
+    if count + 1 > MAX_WAYPOINTS:
+        raise ConfigError(
+            f"--waypoint-spacing {spacing_m:g} m gives {count + 1:,} waypoints along this "
+            f"{total:,.0f} m path, more than {MAX_WAYPOINTS:,}; choose a larger spacing"
+        )
     q = np.append(spacing_m * np.arange(1, count + 1), total)
     return np.stack([np.interp(q, s, line[:, k]) for k in range(3)], axis=1)
 
@@ -215,6 +237,12 @@ def load_recording(
         T_world_body = make_transform(poses.quaternions[keep], poses.positions[keep])
         T = T_world_body @ poses.T_body_sensor
     kept_clouds = [c.points for c, k in zip(clouds, keep, strict=True) if k]
+    no_records = sum(
+        c.layout.height * c.layout.width == 0 for c, k in zip(clouds, keep, strict=True) if k
+    )
+    blind = sum(len(points) == 0 for points in kept_clouds)
+    if blind:
+        warnings.append(_blind_scans_warning(str(bag_path), blind, no_records, len(kept_clouds)))
     planner: FloatArray | None = None
     if paths and not static:
         frames = {p.frame_id for p in paths}
@@ -242,6 +270,16 @@ def load_recording(
         warnings=warnings,
         note=note,
     )
+
+
+def _blind_scans_warning(source: str, blind: int, empty: int, total: int) -> str:
+    what = f"{empty} empty, {blind - empty} with only NaN, infinite or (0, 0, 0) points"
+    if blind == total:
+        return (
+            f"{source}: none of the {total} scans holds a valid point ({what}): the replay "
+            "flies blind, and its clearance and would-be collisions mean nothing"
+        )
+    return f"{source}: {blind} of {total} scans hold no valid point ({what}); the RMF sees nothing there"
 
 
 def _cut_at(path: FloatArray, last_position: FloatArray) -> FloatArray:
@@ -319,6 +357,27 @@ class SorMasks:
             np.savez(f, index=index, packed=packed)
 
 
+def sor_skipped_scans(recording: Recording, sor: SorParams | None) -> int:
+    """Scans that SOR passes through unfiltered by its small-cloud rule (``rmfcli.filtering``:
+    fewer points than one neighbourhood, but not none); 0 without SOR."""
+    if sor is None:
+        return 0
+    return sum(0 < len(c) < sor.neighbourhood for c in recording.clouds)
+
+
+def scan_warnings(recording: Recording, sor: SorParams | None) -> list[str]:
+    """What the replay's settings do to this recording's scans that the user should know:
+    today, SOR skipped on small clouds. (Empty scans are in ``recording.warnings``.)"""
+    skipped = sor_skipped_scans(recording, sor)
+    if not skipped or sor is None:
+        return []
+    return [
+        f"SOR skipped on {skipped} of {len(recording.clouds)} scans: they hold fewer than "
+        f"{sor.neighbourhood} points (one neighbourhood at --sor-k {sor.k}), so the small-cloud "
+        "rule passes them through unfiltered (docs/data.md)"
+    ]
+
+
 def sor_cache_file(recording: Recording, sor: SorParams | None) -> Path | None:
     """Where the SOR masks of this bag, topic and settings are cached (None without SOR).
 
@@ -369,8 +428,10 @@ class ReplaySettings:
     def __post_init__(self) -> None:
         if self.sync not in SYNC_MODES:
             raise ConfigError(f"--sync must be one of {', '.join(SYNC_MODES)}, got {self.sync!r}")
-        if not self.waypoint_spacing_m > 0:
-            raise ConfigError(f"--waypoint-spacing must be > 0 m, got {self.waypoint_spacing_m}")
+        if not (self.waypoint_spacing_m > 0 and math.isfinite(self.waypoint_spacing_m)):
+            raise ConfigError(
+                f"--waypoint-spacing must be a finite number > 0 m, got {self.waypoint_spacing_m}"
+            )
         if not self.collision_radius_m >= 0:
             raise ConfigError(f"collision radius must be ≥ 0 m, got {self.collision_radius_m}")
         if self.decision_hz <= 0 or self.physics_hz % self.decision_hz:
@@ -448,6 +509,13 @@ class ReplayEnv:
         self._min_distance = math.inf
         self._features_ms = 0.0
         self.scans_used: set[int] = set()
+        # Decisions taken on a scan with no (kept) point: the RMF saw nothing at all.
+        self.blind_decisions = 0
+
+    @property
+    def steps(self) -> int:
+        """Decisions flown since the last ``reset``."""
+        return self._steps
 
     # -- RmfEnv's interface ------------------------------------------------------------------
     @property
@@ -476,6 +544,7 @@ class ReplayEnv:
         self._steps = 0
         self._wp = 0
         self.scans_used = set()
+        self.blind_decisions = 0
         self._state = self._physics.state()
         self._sense()
         return self._observation(), self._info(False)
@@ -483,6 +552,8 @@ class ReplayEnv:
     def step(
         self, action: npt.NDArray[np.floating[Any]]
     ) -> tuple[npt.NDArray[np.float32], float, bool, bool, dict[str, Any]]:
+        if not len(self._body):  # ``action`` was decided on the current, empty, scan
+            self.blind_decisions += 1
         a = np.clip(np.asarray(action, dtype=np.float64).reshape(3), -1.0, 1.0)
         self._physics.fly(self._controller, (float(a[0]), float(a[1]), float(a[2])), self._substeps)
         self._state = state = self._physics.state()
@@ -629,11 +700,18 @@ def run_replay(
 ) -> dict[str, Any]:
     """Fly one replay and return its report (the ``--json`` content).
 
+    A controller that fails (raises, or a non-finite action) ends the replay there: outcome
+    ``error``, its message under ``error`` and in ``warnings``. Scans with no valid point are
+    counted (``empty_scans``, of them ``empty_scans_used``; ``blind_decisions``: decisions on
+    a scan with no kept point), as are scans SOR left unfiltered by its small-cloud rule
+    (``sor_skipped_scans``); ``warnings`` says so, and says when the RMF saw nothing at all.
+
     Returns:
-        ``{"waypoints_total", "waypoints_reached", "success", "time_s", "path_length_m",
-        "mean_path_deviation", "max_path_deviation", "min_clearance", "collisions",
-        "collision_times_s", "decision_ms", "wall_s", "speed_x_real_time", ...}``; distances
-        in metres.
+        ``{"waypoints_total", "waypoints_reached", "success", "outcome", "error", "time_s",
+        "path_length_m", "mean_path_deviation", "max_path_deviation", "min_clearance" (None
+        when no point was seen), "collisions", "collision_times_s", "decision_ms", "wall_s",
+        "speed_x_real_time", "empty_scans", "sor_skipped_scans", "warnings", ...}``;
+        distances in metres.
     """
     from rmfcli.flight import fly_episode
     from rmfcli.viz.rerun_log import NullRecorder
@@ -650,10 +728,22 @@ def run_replay(
         t0 = time.perf_counter()
         result = fly_episode(env, controller, recorder=recorder, reference_path=reference)
         wall = time.perf_counter() - t0
-        scans_used = len(env.scans_used)
+        scans_used = sorted(env.scans_used)
+        blind_decisions, steps = env.blind_decisions, env.steps
     finally:
         env.close()
     dt = 1.0 / settings.decision_hz
+    empty = [i for i, c in enumerate(recording.clouds) if not len(c)]
+    empty_used = len(set(empty).intersection(scans_used))
+    warnings = [*recording.warnings, *scan_warnings(recording, settings.sor)]
+    if result.error is not None:
+        warnings.append(f"the replay ended early, at {result.time_s:.1f} s: {result.error}")
+    if steps and blind_decisions == steps:
+        warnings.append(
+            "the RMF saw no recorded point on any step (every scan it used was empty after "
+            "filtering): its outcome says nothing about obstacles"
+        )
+    clearance = result.min_clearance_m
     return {
         "source": recording.source,
         "note": recording.note,
@@ -665,25 +755,32 @@ def run_replay(
         "reference": ref_source,
         "settings": settings.to_dict(),
         "scans": len(recording.clouds),
-        "scans_used": scans_used,
+        "scans_used": len(scans_used),
+        "empty_scans": len(empty),
+        "empty_scans_used": empty_used,
+        "blind_decisions": blind_decisions,
+        "sor_skipped_scans": sor_skipped_scans(recording, settings.sor),
         "scans_filtered_now": masks.computed,
         "sor_s": round(masks.seconds, 3),
         "waypoints_total": result.waypoints_total,
         "waypoints_reached": result.waypoints_reached,
         "success": result.success,
+        "outcome": result.outcome,
+        "error": result.error,
         "time_s": round(result.time_s, 3),
         "recorded_s": round(recording.duration_s, 3),
         "path_length_m": round(result.path_length_m, 3),
         "mean_path_deviation": round(result.mean_path_deviation_m, 4),
         "max_path_deviation": round(result.max_path_deviation_m, 4),
-        "min_clearance": round(result.min_clearance_m, 4),
+        # None when no recorded point was ever seen (JSON has no infinity).
+        "min_clearance": round(clearance, 4) if math.isfinite(clearance) else None,
         "collision_radius_m": settings.collision_radius_m,
         "collisions": len(result.collision_steps),
         "collision_times_s": [round(k * dt, 3) for k in result.collision_steps],
         "decision_ms": round(result.decision_ms, 4),
         "wall_s": round(wall, 3),
         "speed_x_real_time": round(result.time_s / wall, 2) if wall > 0 else None,
-        "warnings": recording.warnings,
+        "warnings": warnings,
         "waypoints": np.round(waypoints, 4).tolist(),
         "trajectory": np.round(result.trajectory, 3).tolist(),
     }

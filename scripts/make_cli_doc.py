@@ -10,6 +10,7 @@ from pathlib import Path
 import click
 
 from rmfcli.cli import cli
+from rmfcli.commands.options import limits_markdown
 
 INTRO = """# Command-line reference
 
@@ -19,6 +20,15 @@ changing an option. Every command exits 0 on success and 2 with one line on stde
 unknown world, topic or profile, a policy trained on other features, an output that would
 overwrite an input or another output. Outputs are written to a temporary file and renamed, so a
 failed or stopped command (Ctrl-C: exit 130; SIGTERM: exit 143) never leaves half a file behind.
+
+## Limits of the numeric options
+
+Every number an option takes is checked before any work (`rmfcli/commands/options.py`): NaN and
+±inf are refused everywhere, and each has a range outside which it has no physical sense — a
+value outside it is one line and exit code 2. Each option's `--help` below shows its range too.
+Waypoint files (`replay --waypoints`) hold at most 10,000 waypoints, each within 1,000 m of the
+first recorded pose on every axis; world files have their own limits (docs/worlds.md).
+
 """
 
 
@@ -34,7 +44,7 @@ def walk(command: click.Command, path: list[str]) -> list[tuple[str, str]]:
 
 
 def main() -> None:
-    parts = [INTRO]
+    parts = [INTRO + limits_markdown() + "\n"]
     for name, text in walk(cli, ["rmfcli"]):
         parts += [f"## `{name}`", "", "```text", text.rstrip(), "```", ""]
     Path("docs/cli.md").write_text("\n".join(parts))

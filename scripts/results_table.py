@@ -1,6 +1,7 @@
 """Side-by-side Markdown table of `rmfcli evaluate --json` reports (docs/results.md).
 
 .venv/bin/python scripts/results_table.py results/eval-oa.json results/eval-pf.json ...
+.venv/bin/python scripts/results_table.py --groups results/confined-*.json   # per kind/level
 """
 
 from __future__ import annotations
@@ -15,8 +16,29 @@ def label(report: dict) -> str:
     return name + (" (collision-free wp)" if report.get("waypoint_set") == "collision-free" else "")
 
 
+def groups_table(reports: list[dict]) -> str:
+    """Success / collisions per group of a suite (``--groups``), one column a report."""
+    groups = list(reports[0]["groups"])
+    lines = [
+        "| group | " + " | ".join(label(r) for r in reports) + " |",
+        "|---|" + "---|" * len(reports),
+    ]
+    for group in [*groups, "overall"]:
+        cells = []
+        for r in reports:
+            w = r["overall"] if group == "overall" else r["groups"][group]
+            cells.append(f"{w['successes']}/{w['episodes']} ✓, {w['collisions']} ✗")
+        name = "**overall**" if group == "overall" else group
+        lines.append(f"| {name} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
 def main() -> None:
-    reports = [json.loads(Path(p).read_text()) for p in sys.argv[1:]]
+    args = sys.argv[1:]
+    if args and args[0] == "--groups":
+        print(groups_table([json.loads(Path(p).read_text()) for p in args[1:]]))
+        return
+    reports = [json.loads(Path(p).read_text()) for p in args]
     worlds = list(reports[0]["worlds"])
     head = "| world | " + " | ".join(label(r) for r in reports) + " |"
     lines = [head, "|---|" + "---|" * len(reports)]

@@ -200,15 +200,23 @@ def write_all(tmp: Path) -> dict[str, Path]:
 def write_slow_ros1(path: Path, clouds: int = 40, points: int = 20_000) -> Path:
     """A ROS 1 bag of ``clouds`` clouds of ``points`` random points each on /points and nothing
     else: seconds of work for ``filter`` (a command to interrupt while it writes)."""
+    rng = np.random.default_rng(0)
+    return write_clouds_ros1(
+        path, (rng.uniform(-10, 10, (points, 3)).astype(np.float32) for _ in range(clouds))
+    )
+
+
+def write_clouds_ros1(path: Path, clouds: Any) -> Path:
+    """A ROS 1 bag of the given (N_i, 3) float32 clouds on /points at 10 Hz and nothing else
+    (no poses: a static sensor). A cloud may be empty, or hold NaN and (0, 0, 0) points."""
     from rmfcli.bags._rosbags import write_ros1_bag
 
     T = ros1_types().types
-    rng = np.random.default_rng(0)
 
     def messages() -> Any:
-        for i in range(clouds):
+        for i, points in enumerate(clouds):
             ns = T0 + i * 100_000_000
-            layout, data = encode(rng.uniform(-10, 10, (points, 3)).astype(np.float32))
+            layout, data = encode(np.asarray(points, dtype=np.float32).reshape(-1, 3))
             msg = T["sensor_msgs/msg/PointCloud2"](
                 header=T["std_msgs/msg/Header"](
                     seq=i,

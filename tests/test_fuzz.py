@@ -1,6 +1,7 @@
 """Property-based fuzzing of the readers of outside input (hypothesis): the PointCloud2 decoder,
-the waypoint-file reader and the policy-metadata check. Every input either works or raises an
-``RmfError`` subclass — never another exception — within the per-example deadline.
+the waypoint-file reader, the policy-metadata check and the world-file loader. Every input
+either works or raises an ``RmfError`` subclass — never another exception — within the
+per-example deadline.
 
 The budget keeps the whole file within about 30 s on the 2-core CI machine and draws the same
 inputs each run; ``RMFCLI_FUZZ_EXAMPLES=20000`` searches longer with fresh ones (hypothesis
@@ -9,6 +10,7 @@ prints the failing input and how to reproduce it).
 
 from __future__ import annotations
 
+import copy
 import json
 import math
 import os
@@ -19,14 +21,17 @@ from typing import Any
 
 import numpy as np
 import pytest
+import yaml
 from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 
-from rmfcli.errors import ConfigError, PolicyError, RmfError
+from rmfcli.errors import ConfigError, PolicyError, RmfError, WorldError
 from rmfcli.features import FeatureParams
 from rmfcli.pointcloud2 import CloudLayout, DecodedCloud, PointField, decode, encode
 from rmfcli.replay import read_waypoint_file
 from rmfcli.rl.policy_file import check_metadata, policy_metadata
+from rmfcli.sim.world import World
+from rmfcli.sim.world_file import MAX_OBSTACLES, parse_world
 
 # RMFCLI_FUZZ_EXAMPLES=20000 searches longer, with fresh random inputs each run.
 _EXAMPLES = int(os.environ.get("RMFCLI_FUZZ_EXAMPLES", "800"))
@@ -259,3 +264,203 @@ def test_the_real_metadata_passes_and_a_path_is_no_metadata(tmp_path: Path) -> N
     assert check_metadata(_good()) == FeatureParams()
     with pytest.raises(PolicyError, match="not a mapping"):
         check_metadata(str(tmp_path), "p.pt")
+
+
+# -- world files --------------------------------------------------------------------------------
+
+# What a world file is made of, and what breaks one: YAML syntax, anchors and aliases, hostile
+# numbers, the loader's own keys and shape names. Not explicit tags (`!foo`, `!!int x`) nor
+# "=" (YAML 1.1's value key, which resolves to a tag SafeLoader cannot construct), and so no
+# "!" or "=" in the plain text either: the loader does not turn what they raise into a
+# WorldError yet (KNOWN_LOADER_BUGS below); once it does, add "!foo ", "!!int ",
+# "!!timestamp ", "!!python/object:os.system " and "=" to the tokens, "!=" back to the text.
+YAML_TOKENS = st.sampled_from(
+    [
+        *("name:", "floor:", "size:", "boxes:", "cylinders:", "pyramids:", "shapes:"),
+        *("meshes:", "spawn:", "waypoints:", "center:", "radius:", "height:", "axis:"),
+        *("base:", "yaw:", "type:", "position:", "vertices:", "faces:", "rpy:", "scale:"),
+        *("file:", "pillar", "t-block", "u-block", "pyramid", "w", "x.ply", "/dev/null"),
+        *("- ", "  ", "\n", "\n  - ", ": ", "[", "]", "{", "}", ",", "#", "'", '"', "|", ">"),
+        *("&a ", "*a", "<<: *a", "? ", "---"),
+        *("...", "%YAML 1.2", "~", "null", "yes", "no", "true", "0x1F", "0o17", "1_000"),
+        *("5e-1", "1e9", "1e309", "-1e308", ".inf", "-.inf", ".nan", "nan", "9" * 400, "-0"),
+        *("0", "1", "-2", "3.5", "[0, 0, 1.5]", "[1, 0, 1.5]", "[2, 2]", "[[1, 0, 1.5]]"),
+        *("\t", "\u00a0", "é", "\x00", "\ufeff"),
+    ]
+)
+YAML_TEXT = st.one_of(
+    st.lists(YAML_TOKENS, max_size=40).map("".join),
+    st.text(string.printable.replace("!", "").replace("=", ""), max_size=200),
+)
+
+HOSTILE_NUMBER = st.one_of(
+    st.floats(allow_nan=True, allow_infinity=True),
+    # Within int64: a mesh face index past it is a known loader bug (KNOWN_LOADER_BUGS).
+    st.integers(min_value=-(2**63), max_value=2**63 - 1),
+    st.sampled_from([0, -1, 1e-300, 1e300, 1e6, 999.9, 1000.1, True, None, "5e-1", "x"]),
+)
+
+
+def _good_world() -> dict[str, Any]:
+    return {
+        "name": "fuzz",
+        "floor": {"size": [12, 12]},
+        "boxes": [{"center": [0, 3, 1], "size": [1, 1, 2], "yaw": 30}],
+        "cylinders": [{"center": [3, 0, 1], "radius": 0.3, "height": 2, "axis": [0, 0, 1]}],
+        "pyramids": [{"center": [-3, 0, 0], "base": 1, "height": 1, "yaw": 0}],
+        "shapes": [{"type": "pillar", "position": [-3, 3], "yaw": 45}],
+        # A roof of one triangle 6.5 m over the route, wound to face down into the air (a closed
+        # mesh would do, but MESH_SIGN_BUG below misjudges points nearest one of its edges).
+        "meshes": [
+            {
+                "vertices": [[-30, -30, 8], [60, -30, 8], [-30, 60, 8]],
+                "faces": [[0, 2, 1]],
+                "position": [0, 0, 0],
+                "rpy": [0, 0, 0],
+                "scale": 1,
+            }
+        ],
+        "spawn": [-2, -2, 1.5],
+        "waypoints": [[2, -2, 1.5], [2, 2, 1.5]],
+    }
+
+
+def _paths(node: Any, prefix: tuple[Any, ...] = ()) -> list[tuple[Any, ...]]:
+    """Every place in a document: (key or index, …) down to each value."""
+    out = [prefix] if prefix else []
+    if isinstance(node, dict):
+        for k, v in node.items():
+            out += _paths(v, (*prefix, k))
+    elif isinstance(node, list):
+        for i, v in enumerate(node):
+            out += _paths(v, (*prefix, i))
+    return out
+
+
+@st.composite
+def near_valid_worlds(draw: st.DrawFn) -> str:
+    """A valid world with a few of its values replaced, removed or multiplied, then written as
+    YAML in one of several styles — sometimes with a deep nest or an alias spliced in."""
+    doc: dict[Any, Any] = _good_world()
+    for _ in range(draw(st.integers(min_value=0, max_value=3))):
+        paths = _paths(doc)
+        deep = [p for p in paths if len(p) > 1]  # mostly inside an item: the loader's depths
+        use_deep = bool(deep) and draw(st.integers(min_value=0, max_value=4)) > 0
+        path = draw(st.sampled_from(deep if use_deep else paths))
+        parent: Any = doc
+        for key in path[:-1]:
+            parent = parent[key]
+        key = path[-1]
+        match draw(st.integers(min_value=0, max_value=4)):
+            case 0:
+                del parent[key]
+            case 1:
+                parent[key] = draw(HOSTILE_NUMBER)
+            case 2:
+                parent[key] = draw(JSON)
+            case 3:  # many copies of a list item: towards the obstacle limit
+                if isinstance(parent, list):  # copies: one object twice is dumped as an alias
+                    # Up to the obstacle limit; meshes to 50: each is its own Embree scene for
+                    # the clearance check, so 5,000 take seconds (bounded, but past the deadline).
+                    most = 50 if "meshes" in path else MAX_OBSTACLES
+                    n = draw(st.sampled_from([2, 50, most]))
+                    parent.extend(copy.deepcopy(parent[key]) for _ in range(n))
+            case 4:
+                parent[key] = draw(st.sampled_from([[], {}, "", [[[[[]]]]], "colour", -1]))
+    if draw(st.integers(min_value=0, max_value=5)) == 0:
+        doc[draw(st.sampled_from(["colour", "spawn", "name", 3]))] = draw(JSON)
+    text = yaml.safe_dump(doc, default_flow_style=draw(st.sampled_from([None, True, False])))
+    match draw(st.integers(min_value=0, max_value=5)):
+        case 1:
+            depth = draw(st.sampled_from([5, 19, 21, 200]))
+            text += "extra: " + "[" * depth + "]" * depth + "\n"
+        case 2:
+            text = text.replace("spawn:", "spawn: &p", 1) + "waypoints2: *p\n"
+        case 3:
+            text = text[: draw(st.integers(min_value=0, max_value=len(text)))]
+    return text
+
+
+def _check_world_or_world_error(text: str) -> None:
+    try:
+        world = parse_world(text, "w.yaml")
+    except RmfError as err:
+        assert isinstance(err, WorldError), type(err)
+        assert str(err).startswith("w.yaml")
+        return
+    assert isinstance(world, World)
+    assert len(world.waypoints) >= 1 and len(world.obstacles) <= MAX_OBSTACLES
+    points = np.vstack([np.asarray(world.spawn), world.waypoint_array()])
+    assert np.isfinite(points).all() and (np.abs(points) <= 1000).all()
+
+
+# The first mesh of a process imports Open3D (1–3 s on a loaded machine): a longer deadline.
+WORLD_BUDGET = settings(BUDGET, max_examples=max(1, _EXAMPLES // 2), deadline=15_000)
+
+
+@WORLD_BUDGET
+@given(YAML_TEXT)
+@example("name: w\nspawn: [0, 0, 1]\nwaypoints: [[1, 0, 1]]\n")
+@example("a: &a [1]\nb: *a\n")
+@example("[" * 5000 + "]" * 5000)
+@example("name: w\nspawn: [0, 0, 1e309]\nwaypoints: [[1, 0, 1]]\n")
+@example("name: w\nspawn: [0, 0, " + "9" * 5000 + "]\nwaypoints: [[1, 0, 1]]\n")
+def test_world_loader_on_any_text_gives_a_world_or_a_world_error(text: str) -> None:
+    _check_world_or_world_error(text)
+
+
+@WORLD_BUDGET
+@given(near_valid_worlds())
+def test_world_loader_on_near_valid_worlds_gives_a_world_or_a_world_error(text: str) -> None:
+    _check_world_or_world_error(text)
+
+
+def test_the_unmutated_fuzz_world_is_valid() -> None:
+    world = parse_world(yaml.safe_dump(_good_world()), "w.yaml")
+    assert len(world.waypoints) == 2 and len(world.obstacles) >= 5
+
+
+# Found by the tests above: world_file.py once called PyYAML's constructors unguarded, so an
+# unknown tag raised yaml's ConstructorError, a known one with a bad value its ValueError /
+# AttributeError, an integer of more than 4,300 digits Python's ValueError, and a mesh face
+# index past int64 numpy's OverflowError — tracebacks instead of ``file:line: reason``.
+KNOWN_LOADER_BUGS = [
+    "9" * 5000,
+    "name: w\nspawn: [0, 0, 1]\nwaypoints: [[1, 0, 1]]\nfloor: " + "9" * 5000 + "\n",
+    "!!python/object:os.system",
+    "!foo x",
+    "name: !foo w\nspawn: [0, 0, 1]\nwaypoints: [[1, 0, 1]]\n",
+    "name: w\nspawn: [0, 0, !foo 1]\nwaypoints: [[1, 0, 1]]\n",
+    "name: w\nspawn: [0, 0, !!timestamp 1]\nwaypoints: [[1, 0, 1]]\n",
+    "!!int x",
+    "!!timestamp 2001-13-45",
+    "name: w\nspawn: [0, 0, 1]\nwaypoints: [[1, 0, 1]]\nshapes: [{type: !!int x, position: [1, 1]}]\n",
+    "name: w\nspawn: [0, 0, 1]\nwaypoints: [[1, 0, 1]]\nmeshes: [{file: !!int q}]\n",
+    "{!foo k: 1}",
+    "=",
+    "name: w\nspawn: [0, 0, =]\nwaypoints: [[1, 0, 1]]\n",
+    # _index_rows: np.asarray(rows, dtype=np.int64) raises OverflowError past int64.
+    "name: w\nspawn: [0, 0, 1]\nwaypoints: [[1, 0, 1]]\nmeshes: [{vertices: [[0, 0, 0], "
+    "[1, 0, 0], [0, 1, 0]], faces: [[9223372036854775808, 1, 2]]}]\n",
+]
+
+
+@pytest.mark.parametrize("text", KNOWN_LOADER_BUGS, ids=lambda t: t[:40])
+def test_explicit_yaml_tags_and_huge_integers_give_a_world_error(text: str) -> None:
+    _check_world_or_world_error(text)
+
+
+# Found while writing these tests: ``clearance.mesh_distance`` once took the sign from the
+# face normal of the nearest triangle; where the nearest point is an edge or a vertex that face
+# may turn away from the point, so a point outside a closed, outward-wound mesh counted as
+# inside it (here a unit tetrahedron and a spawn 13.5 m away). The sign now comes from the face
+# a ray towards the nearest triangle meets first.
+MESH_SIGN_BUG = (
+    "name: w\nspawn: [10, 10, 1.5]\nwaypoints: [[5, 5, 1.5]]\nmeshes: [{vertices: [[0, 0, 0], "
+    "[1, 0, 0], [0, 1, 0], [0, 0, 1]], faces: [[0, 2, 1], [0, 1, 3], [0, 3, 2], [1, 2, 3]]}]\n"
+)
+
+
+def test_a_point_outside_a_closed_outward_mesh_is_outside_it() -> None:
+    world = parse_world(MESH_SIGN_BUG, "w.yaml")
+    assert world.spawn == (10.0, 10.0, 1.5)

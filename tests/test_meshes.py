@@ -220,7 +220,7 @@ def test_bad_mesh_input_is_one_line_naming_the_file_and_exit_2(tmp_path: Path, c
 HOSTILE = {
     "alias": ("b: &a {center: [0, 0, 1], size: [1, 1, 1]}\nboxes: [*a, *a]\n", "aliases"),
     "deep": ("boxes: " + "[" * 500 + "]" * 500 + "\n", "nested deeper"),
-    "digits": ("boxes: [{center: [0, 0, 1], size: [" + "9" * 5000 + ", 1, 1]}]\n", "number"),
+    "digits": ("boxes: [{center: [0, 0, 1], size: [" + "9" * 5000 + ", 1, 1]}]\n", "usable"),
     "far": ("boxes: [{center: [1.0e+308, 0, 1], size: [1, 1, 1]}]\n", "beyond the 1000 m"),
 }
 

@@ -298,17 +298,19 @@ def test_bad_input_is_one_line(case: str, mine_bag: Path, tmp_path: Path) -> Non
     assert not list(rrd.parent.iterdir())  # no recording, not even a .part
 
 
-def test_without_a_controller_the_shipped_policy_flies_or_the_field_with_a_note(
+def test_without_a_controller_the_shipped_policy_flies_from_any_folder_or_the_field_with_a_note(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    from rmfcli.commands.fly_commands import DEFAULT_POLICY, default_controller
+    import rmfcli.policies
+    from rmfcli.commands.fly_commands import default_controller
+    from rmfcli.policies import shipped_policy
 
-    monkeypatch.chdir(tmp_path)  # no policies/oa.pt here
-    assert default_controller(None, None) == (None, "potential-field")
-    assert "does not exist yet" in capsys.readouterr().err
+    monkeypatch.chdir(tmp_path)  # outside the checkout: no policies/oa.pt here
+    assert default_controller(None, None) == (shipped_policy("oa"), None)
+    assert shipped_policy("oa").is_file() and capsys.readouterr().err == ""
     assert default_controller(None, "vortex-field") == (None, "vortex-field")
     assert default_controller(Path("x.pt"), None) == (Path("x.pt"), None)
-    DEFAULT_POLICY.parent.mkdir()
-    DEFAULT_POLICY.write_bytes(b"")
-    assert default_controller(None, None) == (DEFAULT_POLICY, None)
-    assert capsys.readouterr().err == ""
+    # An installation that lacks the file flies the baseline, and says so.
+    monkeypatch.setattr(rmfcli.policies, "shipped_policy", lambda name: tmp_path / "gone.pt")
+    assert default_controller(None, None) == (None, "potential-field")
+    assert "missing from this installation" in capsys.readouterr().err

@@ -40,3 +40,30 @@ def test_sigterm_during_filter_leaves_no_part_files(tmp_path: Path) -> None:
     assert "Traceback" not in stderr
     assert list(out.iterdir()) == []  # no output, no .part folder
     assert bag.read_bytes() == before
+
+
+def test_an_interrupt_an_extension_turned_into_its_own_error_is_still_an_interrupt() -> None:
+    # pybind11 re-raises what interrupts a module's initialisation as "ImportError:
+    # initialization failed" with the interrupt as its cause: SIGTERM during `import open3d`.
+    import click
+    from click.testing import CliRunner
+
+    from rmfcli.cli import Terminated, user_errors
+
+    def command(interrupt: BaseException) -> click.Command:
+        @click.command()
+        @user_errors
+        def run() -> None:
+            try:
+                raise interrupt
+            except BaseException as err:
+                raise ImportError("initialization failed") from err
+
+        return run
+
+    res = CliRunner().invoke(command(Terminated()), [])
+    assert res.exit_code == 143 and res.stderr == "rmfcli: error: terminated (SIGTERM)\n"
+    res = CliRunner().invoke(command(KeyboardInterrupt()), [])
+    assert res.exit_code == 130 and res.stderr == "rmfcli: error: interrupted\n"
+    res = CliRunner().invoke(command(ValueError("a bug")), [])
+    assert isinstance(res.exception, ImportError)  # anything else is still a bug, shown as one

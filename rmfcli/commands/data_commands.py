@@ -11,14 +11,17 @@ from typing import Any
 import click
 
 from rmfcli.cli import cli, output_file, user_errors
+from rmfcli.commands import options as opt
 
 BAG_ARG = click.argument("bag", required=False, type=click.Path(path_type=Path))
 CLOUD_TOPIC = click.option(
     "--cloud-topic", default=None, help="PointCloud2 topic (default: the only one)."
 )
-SOR_K = click.option("--sor-k", type=int, default=40, show_default=True, help="SOR neighbours k.")
+SOR_K = click.option(
+    "--sor-k", type=opt.SOR_K, default=40, show_default=True, help="SOR neighbours k."
+)
 SOR_N = click.option(
-    "--sor-n", type=float, default=0.01, show_default=True, help="SOR std ratio n."
+    "--sor-n", type=opt.SOR_N, default=0.01, show_default=True, help="SOR std ratio n."
 )
 SOR_SEM = click.option(
     "--sor-semantics",
@@ -218,17 +221,19 @@ def filter_cmd(
 @SOR_N
 @SOR_SEM
 @click.option("--no-filter", is_flag=True, help="Skip SOR.")
-@click.option("--sectors", type=int, default=8, show_default=True)
-@click.option("--stacks", type=int, default=3, show_default=True)
+@click.option("--sectors", type=opt.SECTORS, default=8, show_default=True)
+@click.option("--stacks", type=opt.STACKS, default=3, show_default=True)
 @click.option(
     "--elevation",
-    type=(float, float),
+    type=(opt.ELEVATION_DEG, opt.ELEVATION_DEG),
     default=(-22.5, 22.5),
     show_default=True,
     metavar="MIN MAX",
     help="Elevation band of the stacks, degrees.",
 )
-@click.option("--max-range", type=float, default=20.0, show_default=True, help="Metres.")
+@click.option(
+    "--max-range", type=opt.FEATURE_RANGE_M, default=20.0, show_default=True, help="Metres."
+)
 @click.option(
     "-o",
     "--output",
@@ -300,9 +305,12 @@ def dataset_group() -> None:
     callback=output_file(),
     help="Where to write the bag (default: the cache under datasets/).",
 )
-@click.option("--seed", type=int, default=0, show_default=True)
+@click.option("--seed", type=opt.SEED, default=0, show_default=True)
 @click.option(
-    "--duration", type=float, default=None, help="Seconds of flight (default: the whole path)."
+    "--duration",
+    type=opt.DURATION_S,
+    default=None,
+    help="Seconds of flight (default: the whole path).",
 )
 @click.option("--force", is_flag=True, help="Regenerate even if the cached bag exists.")
 @user_errors

@@ -9,24 +9,20 @@ from typing import TYPE_CHECKING, Any
 import click
 
 from rmfcli.cli import cli, output_file, user_errors
+from rmfcli.commands import options as opt
 
 if TYPE_CHECKING:
     from rmfcli.sim.lidar import LidarNoise
 
-DEFAULT_POLICY = Path("policies/oa.pt")
-NOISE_KEYS = {
-    "range": "range_std_m",
-    "dropout": "dropout_prob",
-    "mist": "spurious_prob",
-    "mist-range": "spurious_max_range_m",
-}
+NOISE_KEYS = {key: field for key, (field, _) in opt.NOISE_LIMITS.items()}
 
 POLICY = click.option(
     "--policy",
     "policy_path",
-    type=click.Path(dir_okay=False, path_type=Path),
+    type=opt.POLICY,
     default=None,
-    help="A policy file from `rmfcli train`.",
+    help="A policy file from `rmfcli train`, or a shipped policy by name: oa (obstacle "
+    "avoidance), tracking.",
 )
 CONTROLLER = click.option(
     "--controller",
@@ -53,7 +49,7 @@ JSON_OUT = click.option(
 )
 CLOUD_EVERY = click.option(
     "--cloud-every",
-    type=click.IntRange(min=1),
+    type=opt.CLOUD_EVERY,
     default=None,
     help="Log every n-th full cloud in the recording (default 10, i.e. 1 Hz; 1 logs them all: "
     "≈ 350 KB a 28,800-point frame).",
@@ -68,20 +64,24 @@ def parse_lidar_noise(text: str | None) -> LidarNoise:
     if not text:
         return LidarNoise()
     values: dict[str, float] = {}
-    fields = set(NOISE_KEYS.values())
+    limits = {field: kind for field, kind in opt.NOISE_LIMITS.values()}
     for item in text.split(","):
         key, sep, value = item.partition("=")
         key = key.strip()
         name = NOISE_KEYS.get(key, key)
-        if not sep or name not in fields:
+        if not sep or name not in limits:
             raise ConfigError(
                 f"--lidar-noise {text!r}: expected KEY=VALUE pairs, keys "
                 f"{', '.join(NOISE_KEYS)} (e.g. range=0.02,dropout=0.05)"
             )
         try:
-            values[name] = float(value)
+            number = float(value)
         except ValueError:
             raise ConfigError(f"--lidar-noise: {key}={value!r} is not a number") from None
+        try:
+            values[name] = limits[name].convert(number, None, None)
+        except click.BadParameter as err:  # NaN, ±inf or out of its range
+            raise ConfigError(f"--lidar-noise: {key}={value}: {err.message}") from None
     return LidarNoise(**values)
 
 
@@ -145,11 +145,11 @@ def _fmt(value: Any, spec: str = ".2f") -> str:
     help="A benchmark suite: `thesis` (the seven worlds) or `confined` (63 generated tunnels, "
     "mines and shafts on held-out seeds); reported per kind and difficulty too.",
 )
-@click.option("--episodes", type=click.IntRange(min=1), default=10, show_default=True)
-@click.option("--seed", type=int, default=0, show_default=True)
+@click.option("--episodes", type=opt.EPISODES, default=10, show_default=True)
+@click.option("--seed", type=opt.SEED, default=0, show_default=True)
 @click.option(
     "--spawn-jitter",
-    type=click.FloatRange(min=0.0),
+    type=opt.SPAWN_JITTER_M,
     default=0.2,
     show_default=True,
     help="Uniform jitter of the start per axis, metres.",
@@ -178,7 +178,7 @@ def _fmt(value: Any, spec: str = ".2f") -> str:
 )
 @click.option(
     "--waypoint-clearance",
-    type=click.FloatRange(min=0.0, min_open=True),
+    type=opt.WAYPOINT_CLEARANCE_M,
     default=1.0,
     show_default=True,
     help="Clearance of the collision-free waypoints' legs, metres.",
@@ -277,12 +277,30 @@ def evaluate(
     )
     _write_json(json_path, report)
     _print_evaluation(report)
+    _warn_errors(report)
     for path in report["recordings"]:
         click.echo(f"wrote {path} — open it with: rerun {path}")
     for path in report["plots"]:
         click.echo(f"wrote {path}")
     if json_path is not None:
         click.echo(f"wrote {json_path}")
+
+
+def _warn_errors(report: dict[str, Any]) -> None:
+    """One warning on stderr when episodes ended because the controller failed."""
+    failed = [
+        (name, run)
+        for name, world in report["worlds"].items()
+        for run in world["runs"]
+        if run["outcome"] == "error"
+    ]
+    if failed:
+        name, run = failed[0]
+        click.echo(
+            f"rmfcli: warning: {len(failed)} episode(s) ended because the controller failed "
+            f"(counted as failures); the first, {name} seed {run['seed']}: {run['error']}",
+            err=True,
+        )
 
 
 def _print_evaluation(report: dict[str, Any]) -> None:
@@ -301,11 +319,14 @@ def _print_evaluation(report: dict[str, Any]) -> None:
         box=box.SIMPLE_HEAD,
         pad_edge=False,
     )
-    for col in ("world", "success", "coll.", "wp", "time s", "path m", "dev. m", "clear. m", "ms"):
+    columns = ("world", "success", "coll.", "out", "err.", "wp", "time s", "path m", "dev. m")
+    for col in (*columns, "clear. m", "ms"):
         table.add_column(col, justify="left" if col == "world" else "right")
     table.caption = (
-        "success: episodes that reached the goal; wp: waypoints reached (mean); dev.: mean/max distance to the reference polyline; "
-        "clear.: smallest LiDAR range; ms: one decision"
+        "success: episodes that reached the goal; coll.: collisions; out: left the world's "
+        "extent; err.: the controller failed (raised, or a non-finite action; see --json); the "
+        "rest timed out; wp: waypoints reached (mean); dev.: mean/max distance to the reference "
+        "polyline; clear.: smallest LiDAR range; ms: one decision"
     )
     rows = [*report["worlds"].items()]
     if "groups" in report:  # a suite: its worlds are many, its groups say more
@@ -319,6 +340,8 @@ def _print_evaluation(report: dict[str, Any]) -> None:
             f"[bold]{name}[/]" if name == "overall" else name,
             f"{w['successes']}/{w['episodes']}",
             str(w["collisions"]),
+            str(w["out_of_bounds"]),
+            str(w["errors"]),
             wp,
             _fmt(w["time_s"], ".1f"),
             _fmt(w["path_length_m"], ".1f"),
@@ -339,8 +362,8 @@ def _print_evaluation(report: dict[str, Any]) -> None:
 @click.option("--cloud-topic", default=None, help="PointCloud2 topic (default: the only one).")
 @click.option("--pose-topic", default=None, help="Odometry / PoseStamped / TFMessage topic.")
 @click.option("--path-topic", default=None, help="nav_msgs/Path or PoseArray topic.")
-@click.option("--sor-k", type=int, default=40, show_default=True, help="SOR neighbours k.")
-@click.option("--sor-n", type=float, default=0.01, show_default=True, help="SOR std ratio n.")
+@click.option("--sor-k", type=opt.SOR_K, default=40, show_default=True, help="SOR neighbours k.")
+@click.option("--sor-n", type=opt.SOR_N, default=0.01, show_default=True, help="SOR std ratio n.")
 @click.option(
     "--sor-semantics",
     default="open3d",
@@ -350,7 +373,7 @@ def _print_evaluation(report: dict[str, Any]) -> None:
 @click.option("--no-filter", is_flag=True, help="Feed the scans unfiltered (no SOR).")
 @click.option(
     "--waypoint-spacing",
-    type=float,
+    type=opt.WAYPOINT_SPACING_M,
     default=3.0,
     show_default=True,
     help="Metres between waypoints along the planner path or the recorded trajectory.",
@@ -369,15 +392,19 @@ def _print_evaluation(report: dict[str, Any]) -> None:
     show_default=True,
     help="Which scan the RMF sees: the one recorded nearest to it, or at the same time.",
 )
-@click.option("--sectors", type=int, default=None, help="s_pc sectors N (default: the policy's).")
-@click.option("--stacks", type=int, default=None, help="s_pc stacks K (default: the policy's).")
+@click.option(
+    "--sectors", type=opt.SECTORS, default=None, help="s_pc sectors N (default: the policy's)."
+)
+@click.option(
+    "--stacks", type=opt.STACKS, default=None, help="s_pc stacks K (default: the policy's)."
+)
 @click.option(
     "--elevation",
-    type=(float, float),
+    type=(opt.ELEVATION_DEG, opt.ELEVATION_DEG),
     default=None,
     help="s_pc elevation band MIN MAX, degrees (default: the policy's).",
 )
-@click.option("--max-range", type=float, default=None, help="s_pc max range, m.")
+@click.option("--max-range", type=opt.FEATURE_RANGE_M, default=None, help="s_pc max range, m.")
 @click.option(
     "--no-cache", is_flag=True, help="Recompute the SOR masks instead of reading the cache."
 )
@@ -410,8 +437,8 @@ def replay(
 ) -> None:
     """Fly the RMF's own dynamics against a recorded flight's LiDAR scans (SPEC §8).
 
-    Without BAG, the bundled (synthetic) mine flight; without --policy or --controller,
-    policies/oa.pt (the potential-field baseline while that file does not exist).
+    Without BAG, the bundled (synthetic) mine flight; without --policy or --controller, the
+    shipped obstacle-avoidance policy (`--policy oa`), from any folder.
     """
     from rmfcli.dataset import bundled_bag_path
     from rmfcli.outputs import check_distinct
@@ -523,20 +550,28 @@ def replay_to_outputs(
         recorder.close(ok=ok)
     masks.save()
     _write_json(json_path, result)
+    # The recording's own warnings were printed before the flight; these are the replay's.
+    for warning in result["warnings"][len(recording.warnings) :]:
+        click.echo(f"rmfcli: warning: {warning}", err=True)
     return result
 
 
 def default_controller(
     policy_path: Path | None, controller: str | None
 ) -> tuple[Path | None, str | None]:
-    """What flies when neither ``--policy`` nor ``--controller`` is given: policies/oa.pt, or
-    the classic potential field, with a note, while that file does not exist."""
+    """What flies when neither ``--policy`` nor ``--controller`` is given: the shipped
+    obstacle-avoidance policy (``rmfcli.policies``, installed with the package, so from any
+    folder); the classic potential field, with a note, only where an installation lacks it."""
+    from rmfcli.policies import DEFAULT, shipped_policy
+
     if policy_path is not None or controller is not None:
         return policy_path, controller
-    if DEFAULT_POLICY.is_file():
-        return DEFAULT_POLICY, None
+    default = shipped_policy(DEFAULT)
+    if default.is_file():
+        return default, None
     click.echo(
-        f"rmfcli: note: {DEFAULT_POLICY} does not exist yet; flying the potential-field baseline",
+        f"rmfcli: note: the shipped policy {default} is missing from this installation; "
+        "flying the potential-field baseline",
         err=True,
     )
     return None, "potential-field"
@@ -555,7 +590,14 @@ def _print_replay(r: dict[str, Any]) -> None:
     )
     table.add_column("what")
     table.add_column("value", justify="right")
-    outcome = "reached the goal" if r["success"] else "did not reach the goal"
+    if r["outcome"] == "error":
+        outcome = "did not reach the goal: the controller failed"
+    elif r["success"]:
+        outcome = "reached the goal"
+        if r["min_clearance"] is None:
+            outcome += ", seeing no recorded point"
+    else:
+        outcome = "did not reach the goal"
     table.add_row(
         "waypoints reached", f"{r['waypoints_reached']}/{r['waypoints_total']} ({outcome})"
     )
@@ -565,7 +607,10 @@ def _print_replay(r: dict[str, Any]) -> None:
         "distance to the reference path",
         f"mean {_fmt(r['mean_path_deviation'])} m, max {_fmt(r['max_path_deviation'])} m",
     )
-    table.add_row("smallest distance to a recorded point", f"{_fmt(r['min_clearance'], '.3f')} m")
+    table.add_row(
+        "smallest distance to a recorded point",
+        "— (no point seen)" if r["min_clearance"] is None else f"{r['min_clearance']:.3f} m",
+    )
     times = ", ".join(f"{t:.1f}" for t in r["collision_times_s"][:8])
     more = " …" if len(r["collision_times_s"]) > 8 else ""
     table.add_row(
@@ -573,6 +618,13 @@ def _print_replay(r: dict[str, Any]) -> None:
         f"{r['collisions']} steps" + (f" at {times}{more} s" if r["collisions"] else ""),
     )
     table.add_row("scans used / in the bag", f"{r['scans_used']}/{r['scans']}")
+    if r["empty_scans"]:
+        table.add_row(
+            "scans with no valid point (used / in the bag)",
+            f"{r['empty_scans_used']}/{r['empty_scans']}",
+        )
+    if r["sor_skipped_scans"]:
+        table.add_row("scans too small for SOR (unfiltered)", str(r["sor_skipped_scans"]))
     table.add_row(
         "decision (features + controller)",
         f"{r['decision_ms']:.3f} ms",

@@ -7,15 +7,17 @@ from pathlib import Path
 import click
 
 from rmfcli.cli import cli, output_file, user_errors
+from rmfcli.commands import options as opt
 
 
 @cli.command()
 @click.option(
     "--policy",
     "policy_path",
-    type=click.Path(dir_okay=False, path_type=Path),
+    type=opt.POLICY,
     default=None,
-    help="Policy to fly (default policies/oa.pt; the potential-field baseline without it).",
+    help="Policy to fly: a file, or a shipped one by name [default: oa, the shipped "
+    "obstacle-avoidance policy].",
 )
 @click.option(
     "--record",
@@ -67,20 +69,26 @@ def demo(policy_path: Path | None, record_path: Path) -> None:
     "--out",
     "json_path",
     type=click.Path(dir_okay=False, path_type=Path),
-    default=Path("docs/benchmarks.json"),
-    show_default=True,
+    default=None,
+    callback=output_file(),
+    help="Write every figure as JSON here (`make bench`: docs/benchmarks.json).",
 )
 @click.option(
     "--markdown",
     "markdown_path",
     type=click.Path(dir_okay=False, path_type=Path),
-    default=Path("docs/benchmarks.md"),
-    show_default=True,
+    default=None,
+    callback=output_file(),
+    help="Write the Markdown report here (`make bench`: docs/benchmarks.md).",
 )
 @click.option("--quick", is_flag=True, help="Fewer repeats (for a smoke test).")
 @user_errors
-def bench(json_path: Path, markdown_path: Path, quick: bool) -> None:
-    """Measure ray casting, features, environment and data speeds; write JSON and Markdown."""
+def bench(json_path: Path | None, markdown_path: Path | None, quick: bool) -> None:
+    """Measure ray casting, features, environment and data speeds; print the Markdown report.
+
+    It writes files only where --out and --markdown say (their folders must exist), and
+    nothing else beside the dataset cache.
+    """
     from rmfcli.bench import markdown, run_all, write
     from rmfcli.outputs import check_distinct
 

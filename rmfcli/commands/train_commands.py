@@ -9,12 +9,7 @@ from pathlib import Path
 import click
 
 from rmfcli.cli import cli, user_errors
-
-
-def _positive(ctx: click.Context, param: click.Parameter, value: int | None) -> int | None:
-    if value is not None and value <= 0:
-        raise click.BadParameter(f"must be a positive number, got {value}")
-    return value
+from rmfcli.commands import options as opt
 
 
 @cli.command()
@@ -49,24 +44,24 @@ def _positive(ctx: click.Context, param: click.Parameter, value: int | None) -> 
 @click.option(
     "--preset", default="default", show_default=True, type=click.Choice(["default", "thesis"])
 )
-@click.option("--steps", type=int, default=None, callback=_positive, help="RL steps per stage.")
-@click.option(
-    "--epochs", type=int, default=None, callback=_positive, help="Epochs of 2,000 steps per stage."
-)
-@click.option("--seed", type=int, default=0, show_default=True)
+@click.option("--steps", type=opt.STEPS, default=None, help="RL steps per stage.")
+@click.option("--epochs", type=opt.EPOCHS, default=None, help="Epochs of 2,000 steps per stage.")
+@click.option("--seed", type=opt.SEED, default=0, show_default=True)
 @click.option(
     "--num-envs",
-    type=int,
+    type=opt.NUM_ENVS,
     default=None,
-    callback=_positive,
     help="Parallel environments (subprocesses).",
 )
 @click.option(
-    "--demo-steps", type=int, default=None, help="Expert transitions per stage (default preset)."
+    "--demo-steps",
+    type=opt.DEMO_STEPS,
+    default=None,
+    help="Expert transitions per stage (default preset).",
 )
 @click.option(
     "--eval-episodes",
-    type=int,
+    type=opt.EVAL_EPISODES,
     default=None,
     help="Evaluation episodes after each stage (default 100).",
 )
@@ -90,9 +85,8 @@ def _positive(ctx: click.Context, param: click.Parameter, value: int | None) -> 
 )
 @click.option(
     "--checkpoint-steps",
-    type=int,
+    type=opt.STEPS,
     default=None,
-    callback=_positive,
     help="A resumable checkpoint every this many steps (default 10,000).",
 )
 @click.option(
@@ -101,9 +95,9 @@ def _positive(ctx: click.Context, param: click.Parameter, value: int | None) -> 
 @click.option(
     "--init",
     "init_policy",
-    type=click.Path(path_type=Path),
+    type=opt.POLICY,
     default=None,
-    help="Start from this policy file's actor.",
+    help="Start from this policy file's actor (or a shipped one's by name: oa, tracking).",
 )
 @click.option(
     "--out",
@@ -194,8 +188,6 @@ def train(
         features=_elevation_band(feature_elevation),
     )
     if demo_steps is not None:
-        if demo_steps < 0:
-            raise ConfigError(f"--demo-steps must be ≥ 0, got {demo_steps}")
         cfg = replace(cfg, expert=replace(cfg.expert, demo_steps=demo_steps))
     if print_config:
         click.echo(yaml.safe_dump(resolved_config(cfg), sort_keys=False), nl=False)
@@ -270,11 +262,14 @@ def policy() -> None:
 
 
 @policy.command("info")
-@click.argument("path", type=click.Path(path_type=Path))
+@click.argument("path", type=opt.POLICY)
 @click.option("--json", "as_json", is_flag=True, help="Print the metadata as JSON.")
 @user_errors
 def policy_info(path: Path, as_json: bool) -> None:
-    """Print a policy file's metadata: observation layout, features, LiDAR, training."""
+    """Print a policy file's metadata: observation layout, features, LiDAR, training.
+
+    PATH is a policy file, or a shipped policy's name: oa, tracking.
+    """
     from rmfcli.rl.policy_file import load_policy
 
     pol = load_policy(path)

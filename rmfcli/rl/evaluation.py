@@ -14,7 +14,8 @@ EVAL_SEED_BASE = 1_000_000
 
 
 def evaluate(controller: Any, env_cfg: EnvConfig, episodes: int, seed: int = 0) -> dict[str, Any]:
-    """Fly ``episodes`` episodes with fixed seeds; success, collision and timeout rates."""
+    """Fly ``episodes`` episodes with fixed seeds; the rate of each outcome
+    (``rmfcli.flight.OUTCOMES``: success, collision, out of bounds, controller error, timeout)."""
     env = RmfEnv(config=env_cfg)
     try:
         results = [
@@ -24,13 +25,14 @@ def evaluate(controller: Any, env_cfg: EnvConfig, episodes: int, seed: int = 0) 
     finally:
         env.close()
     n = max(len(results), 1)
-    success = sum(r.success for r in results)
-    collisions = sum(r.collision for r in results)
+    outcomes = [r.outcome for r in results]
     return {
         "episodes": len(results),
-        "success_rate": success / n,
-        "collision_rate": collisions / n,
-        "timeout_rate": (len(results) - success - collisions) / n,
+        "success_rate": outcomes.count("success") / n,
+        "collision_rate": sum(r.collision for r in results) / n,
+        "out_of_bounds_rate": outcomes.count("out_of_bounds") / n,
+        "error_rate": outcomes.count("error") / n,
+        "timeout_rate": outcomes.count("timeout") / n,
         "mean_time_s": float(np.mean([r.time_s for r in results])) if results else float("nan"),
         "mean_reward": float(np.mean([r.reward for r in results])) if results else float("nan"),
         "decision_ms": float(np.mean([r.decision_ms for r in results]))

@@ -276,7 +276,10 @@ def load_policy(path: str | Path) -> Policy:
 
     path = Path(path)
     if not path.is_file():
-        raise PolicyError(f"{path}: no such policy file (train one with `rmfcli train`)")
+        raise PolicyError(
+            f"{path}: no such policy file (train one with `rmfcli train`, or name a shipped "
+            "one: oa, tracking)"
+        )
     # A 2-layer MLP on one observation: intra-op threads only add synchronisation (measured
     # 23 µs a call on one thread against 7.7 ms on two while the other core was busy).
     torch.set_num_threads(1)

@@ -185,9 +185,12 @@ def mesh_distance(
 ) -> FloatArray:
     """Signed distance (M, S), metres, from ``points`` (M, 3), {w}, to each triangle mesh.
 
-    The magnitude is the distance to the nearest triangle; the sign is that of
-    (p − closest)·n with n the nearest triangle's normal (faces wind counter-clockwise seen
-    from free space), so a point in the rock behind a tunnel wall is negative.
+    The magnitude is the distance to the nearest triangle. The sign says which side of the
+    surface the point is on (faces wind counter-clockwise seen from free space): a ray from the
+    point towards the nearest triangle's centroid meets a face first; the point is in free
+    space when that face turns its front to it. (The nearest triangle's own normal is not
+    enough: where the nearest point is an edge or a corner it can be the wrong face of two.)
+    Where that ray meets nothing — an open mesh seen past its rim — the nearest face decides.
     """
     p = _as_points(points)
     out = np.zeros((len(p), len(meshes)))
@@ -200,11 +203,20 @@ def mesh_distance(
         if not len(mesh.triangles):
             out[:, j] = math.inf
             continue
-        result = _closest_point_scene(mesh).compute_closest_points(query)
+        scene = _closest_point_scene(mesh)
+        result = scene.compute_closest_points(query)
         offset = p - result["points"].numpy().astype(np.float64)
         side = np.einsum("mk,mk->m", offset, result["primitive_normals"].numpy())
         dist = np.linalg.norm(offset, axis=1)
-        out[:, j] = np.where(side < 0.0, -dist, dist)
+        ids = result["primitive_ids"].numpy().astype(np.int64)
+        toward = mesh.vertices[mesh.triangles[ids]].mean(axis=1) - p
+        toward /= np.maximum(np.linalg.norm(toward, axis=1, keepdims=True), 1e-12)
+        rays = np.ascontiguousarray(np.hstack([p, toward]), dtype=np.float32)
+        hit = scene.cast_rays(o3d.core.Tensor.from_numpy(rays))
+        facing = np.einsum("mk,mk->m", hit["primitive_normals"].numpy(), toward)
+        seen = np.isfinite(hit["t_hit"].numpy())
+        inside = np.where(seen, facing > 0.0, side < 0.0)
+        out[:, j] = np.where(inside, -dist, dist)
     return out
 
 

@@ -123,12 +123,34 @@ _WorldLoader.add_implicit_resolver(
 _SCALAR = yaml.SafeLoader("")
 
 
+# What PyYAML's constructors raise on a scalar they cannot build: an unknown or hostile tag
+# (``!foo 1``, ``!!python/object``), ``!!timestamp 1``, ``!!int x``, 5,000 digits.
+_CONSTRUCT_ERRORS = (yaml.YAMLError, ValueError, OverflowError, TypeError, AttributeError)
+
+
+def _construct(node: yaml.Node) -> Any:
+    """The plain value of a scalar node; raises ``_UnusableValueError`` where there is none."""
+    try:
+        return _SCALAR.construct_object(node)
+    except _CONSTRUCT_ERRORS:
+        raise _UnusableValueError(node) from None
+
+
+class _UnusableValueError(Exception):
+    def __init__(self, node: yaml.Node) -> None:
+        super().__init__(node)
+        self.node = node
+
+
 def _kind(node: yaml.Node) -> str:
     if isinstance(node, yaml.MappingNode):
         return "a mapping"
     if isinstance(node, yaml.SequenceNode):
         return "a list"
-    value = _SCALAR.construct_object(node)
+    try:
+        value = _construct(node)
+    except _UnusableValueError:
+        return f"{node.tag.rsplit(':', 1)[-1]} {str(node.value)[:20]!r}"
     return "nothing" if value is None else f"{type(value).__name__} {value!r}"
 
 
@@ -141,7 +163,7 @@ def _mapping(
     known = tuple(known)
     out: dict[str, tuple[yaml.Node, yaml.Node]] = {}
     for key_node, value_node in node.value:
-        key = _SCALAR.construct_object(key_node) if isinstance(key_node, yaml.ScalarNode) else None
+        key = _scalar(key_node, ctx)
         if not isinstance(key, str):
             raise ctx.error(key_node, f"keys must be strings, got {_kind(key_node)}")
         if key not in known:
@@ -165,9 +187,9 @@ def _scalar(node: yaml.Node, ctx: _Ctx) -> Any:
     if not isinstance(node, yaml.ScalarNode):
         return None
     try:
-        return _SCALAR.construct_object(node)
-    except (ValueError, OverflowError):  # a 5,000-digit integer
-        raise ctx.error(node, f"not a usable number: {node.value[:20]}…") from None
+        return _construct(node)
+    except _UnusableValueError:  # a 5,000-digit integer, an unknown tag
+        raise ctx.error(node, f"not a usable value: {str(node.value)[:20]!r}") from None
 
 
 def _number(node: yaml.Node, ctx: _Ctx, positive: bool = False) -> float:
@@ -204,7 +226,7 @@ def _vec3(node: yaml.Node, ctx: _Ctx, positive: bool = False) -> Vec3:
 
 
 def _string(node: yaml.Node, ctx: _Ctx) -> str:
-    value = _SCALAR.construct_object(node) if isinstance(node, yaml.ScalarNode) else None
+    value = _scalar(node, ctx)
     if not isinstance(value, str) or not value.strip():
         raise ctx.error(node, f"expected a non-empty string, got {_kind(node)}")
     return value
@@ -257,6 +279,8 @@ def _index_rows(node: yaml.Node, ctx: _Ctx) -> np.ndarray:
         values = [_scalar(n, ctx.at(i)) for n in items]
         if not all(isinstance(v, int) and not isinstance(v, bool) for v in values):
             raise ctx.at(i).error(row, "vertex indices must be integers")
+        if not all(0 <= v < 2**31 for v in values):
+            raise ctx.at(i).error(row, "vertex indices must be ≥ 0 and index a vertex")
         rows.append(values)
     return np.asarray(rows, dtype=np.int64).reshape(-1, 3)
 

@@ -1,0 +1,174 @@
+"""The option types every command uses. Numbers: a value without physical sense is refused by
+click before any work — one line on stderr, exit code 2 — never passed on to hang a run or to
+end it in a traceback. Policies: ``POLICY`` takes a file or a shipped policy's name.
+
+Each number has both bounds, so infinity is always out of range, and ``Real`` refuses NaN
+(which every comparison lets through: ``click.FloatRange`` alone accepts ``nan``). The limits
+are in ``LIMITS`` (what ``scripts/make_cli_doc.py`` writes into docs/cli.md) and in each
+option's ``--help``, where click shows the range.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import click
+
+# Seeds: numpy's legacy seeding (stable-baselines3, gymnasium's spaces) takes 0 … 2³² − 1; a
+# run derives more seeds from its own by adding to it, so half that range is left to them.
+SEED_MAX = 2**31 - 1
+# More episodes than this per world is weeks of flying, not an evaluation.
+MAX_EPISODES = 10_000
+# 10⁸ RL steps: about a month at the 40–70 steps/s of a 2-core machine.
+MAX_STEPS = 100_000_000
+MAX_EPOCHS = MAX_STEPS // 2000
+MAX_NUM_ENVS = 64
+MAX_DEMO_STEPS = 10_000_000
+# The evaluation worlds span 10–40 m: a start jittered by more than this leaves the world.
+MAX_SPAWN_JITTER_M = 5.0
+# A collision-free leg needs a passage twice this wide; no world has a wider one.
+MAX_WAYPOINT_CLEARANCE_M = 5.0
+# Waypoints along a path: below 0.1 m they are closer than the RMF's own size (0.3 m) and
+# thousands of them along a recording; above 1 km there is only the goal.
+MIN_WAYPOINT_SPACING_M = 0.1
+MAX_WAYPOINT_SPACING_M = 1_000.0
+MAX_CLOUD_EVERY = 10_000
+MAX_SOR_K = 1_000
+MAX_SOR_N = 100.0
+MAX_SECTORS = 360
+MAX_STACKS = 90
+MAX_FEATURE_RANGE_M = 1_000.0
+# The synthetic mine's route takes about 30 s; longer flies the whole route.
+MAX_DURATION_S = 3_600.0
+# LiDAR corruption (--lidar-noise): a range error above 1 m or returns from beyond 100 m are
+# no sensor's.
+MAX_RANGE_NOISE_M = 1.0
+MAX_MIST_RANGE_M = 100.0
+
+
+class Real(click.FloatRange):
+    """A finite float in [``lo``, ``hi``] (either end open on request): NaN and ±inf refused."""
+
+    name = "number"
+
+    def __init__(
+        self, lo: float, hi: float, *, lo_open: bool = False, hi_open: bool = False
+    ) -> None:
+        super().__init__(lo, hi, min_open=lo_open, max_open=hi_open)
+
+    def convert(self, value: Any, param: click.Parameter | None, ctx: click.Context | None) -> Any:
+        number = super().convert(value, param, ctx)
+        if not math.isfinite(number):  # NaN: every range comparison is False, so it got here
+            self.fail(f"{value!r} is not a finite number", param, ctx)
+        return number
+
+
+class PolicyPath(click.ParamType):
+    """A policy file, or the name of a shipped one (``oa``, ``tracking``: ``rmfcli.policies``)
+    → its ``Path``. An existing file of that name wins; whether the file exists and is a
+    policy is the loader's to say (``rmfcli.rl.policy_file.load_policy``)."""
+
+    name = "policy"
+
+    def get_metavar(self, param: click.Parameter, ctx: click.Context | None = None) -> str:
+        return "FILE|oa|tracking"
+
+    def convert(self, value: Any, param: click.Parameter | None, ctx: click.Context | None) -> Any:
+        from rmfcli.policies import resolve_policy
+
+        return resolve_policy(value)
+
+
+POLICY = PolicyPath()
+
+
+def count(lo: int, hi: int) -> click.IntRange:
+    """A whole number in [``lo``, ``hi``]."""
+    return click.IntRange(lo, hi)
+
+
+SEED = count(0, SEED_MAX)
+EPISODES = count(1, MAX_EPISODES)
+EVAL_EPISODES = count(0, MAX_EPISODES)
+STEPS = count(1, MAX_STEPS)
+EPOCHS = count(1, MAX_EPOCHS)
+NUM_ENVS = count(1, MAX_NUM_ENVS)
+DEMO_STEPS = count(0, MAX_DEMO_STEPS)
+CLOUD_EVERY = count(1, MAX_CLOUD_EVERY)
+SOR_K = count(1, MAX_SOR_K)
+SOR_N = Real(0.0, MAX_SOR_N)
+SECTORS = count(1, MAX_SECTORS)
+STACKS = count(1, MAX_STACKS)
+ELEVATION_DEG = Real(-90.0, 90.0)
+FEATURE_RANGE_M = Real(0.0, MAX_FEATURE_RANGE_M, lo_open=True)
+SPAWN_JITTER_M = Real(0.0, MAX_SPAWN_JITTER_M)
+WAYPOINT_CLEARANCE_M = Real(0.0, MAX_WAYPOINT_CLEARANCE_M, lo_open=True)
+WAYPOINT_SPACING_M = Real(MIN_WAYPOINT_SPACING_M, MAX_WAYPOINT_SPACING_M)
+DURATION_S = Real(0.0, MAX_DURATION_S, lo_open=True)
+
+# --lidar-noise KEY=VALUE: the key's LidarNoise field and its limits (checked in
+# ``fly_commands.parse_lidar_noise``, where the text is taken apart).
+NOISE_LIMITS: dict[str, tuple[str, Real]] = {
+    "range": ("range_std_m", Real(0.0, MAX_RANGE_NOISE_M)),
+    "dropout": ("dropout_prob", Real(0.0, 1.0)),
+    "mist": ("spurious_prob", Real(0.0, 1.0)),
+    "mist-range": ("spurious_max_range_m", Real(0.0, MAX_MIST_RANGE_M, lo_open=True)),
+}
+
+
+def _range(kind: click.IntRange | click.FloatRange) -> str:
+    """``[0 … 5]``, ``(0 … 1,000]``: click's range as the docs write it."""
+    lo = "(" if kind.min_open else "["
+    hi = ")" if kind.max_open else "]"
+    return f"{lo}{_number(kind.min)} … {_number(kind.max)}{hi}"
+
+
+def _number(x: float | None) -> str:
+    return f"{x:,}" if isinstance(x, int) else f"{x:,g}"
+
+
+# What docs/cli.md states: (options, unit, type, why).
+LIMITS: list[tuple[str, str, click.IntRange | click.FloatRange, str]] = [
+    ("--seed (evaluate, train, dataset mine)", "", SEED, "numpy seeds are 32-bit"),
+    ("--episodes (evaluate)", "per world", EPISODES, "more is weeks of flying"),
+    ("--eval-episodes (train)", "per stage", EVAL_EPISODES, "as --episodes; 0: none"),
+    ("--steps, --checkpoint-steps (train)", "steps", STEPS, "a month of a 2-core machine"),
+    ("--epochs (train)", "2,000 steps", EPOCHS, "as --steps"),
+    ("--num-envs (train)", "processes", NUM_ENVS, "one process each"),
+    ("--demo-steps (train)", "transitions", DEMO_STEPS, "0: no demonstrations"),
+    ("--spawn-jitter (evaluate)", "m", SPAWN_JITTER_M, "the worlds span 10–40 m"),
+    ("--waypoint-clearance (evaluate)", "m", WAYPOINT_CLEARANCE_M, "no passage is wider"),
+    ("--waypoint-spacing (replay)", "m", WAYPOINT_SPACING_M, "below: closer than the RMF's size"),
+    ("--cloud-every (evaluate, replay)", "frames", CLOUD_EVERY, ""),
+    ("--sor-k (filter, features, replay)", "points", SOR_K, "the neighbourhood of one point"),
+    ("--sor-n (filter, features, replay)", "σ", SOR_N, "a few σ already keep almost every point"),
+    ("--sectors (features, replay)", "", SECTORS, "1° sectors"),
+    ("--stacks (features, replay)", "", STACKS, "1° stacks over ±45°"),
+    ("--elevation (features, replay)", "°", ELEVATION_DEG, "MIN < MAX"),
+    ("--max-range (features, replay)", "m", FEATURE_RANGE_M, "no LiDAR reaches farther"),
+    ("--duration (dataset mine)", "s", DURATION_S, "the route is ~30 s; more flies all of it"),
+    ("--lidar-noise range= (evaluate, train)", "m", NOISE_LIMITS["range"][1], "std. dev."),
+    ("--lidar-noise dropout=, mist=", "", NOISE_LIMITS["dropout"][1], "probabilities"),
+    ("--lidar-noise mist-range=", "m", NOISE_LIMITS["mist-range"][1], ""),
+]
+
+
+def limits_markdown() -> str:
+    """The table of ``LIMITS`` (docs/cli.md)."""
+    lines = ["| option | range | unit | why |", "|---|---|---|---|"]
+    lines += [f"| `{opt}` | {_range(kind)} | {unit} | {why} |" for opt, unit, kind, why in LIMITS]
+    return "\n".join(lines)
+
+
+__all__ = [
+    "LIMITS",
+    "NOISE_LIMITS",
+    "POLICY",
+    "SEED",
+    "SEED_MAX",
+    "PolicyPath",
+    "Real",
+    "count",
+    "limits_markdown",
+]

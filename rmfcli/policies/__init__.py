@@ -1,0 +1,39 @@
+"""The policies shipped with rmfcli, found from any folder and addressable by name.
+
+``oa.pt`` (obstacle avoidance) and ``tracking.pt`` (the tracking controller) are package data:
+they live here, in ``rmfcli/policies/``, and are installed with the package, so ``--policy oa``
+and the default policy of ``replay`` and ``demo`` work wherever rmfcli runs. In a source
+checkout ``policies/oa.pt`` and ``policies/tracking.pt`` are relative symbolic links to these
+files (the paths the docs and the results use): there is one copy of each policy, and
+``cp NEW.pt policies/oa.pt`` — cp writes through a link — replaces the shipped one.
+"""
+
+from __future__ import annotations
+
+import os
+from importlib import resources
+from pathlib import Path
+
+# name → file in this package
+SHIPPED = {"oa": "oa.pt", "tracking": "tracking.pt"}
+DEFAULT = "oa"
+
+
+def shipped_policy(name: str) -> Path:
+    """The installed file of the shipped policy ``name`` (``oa`` or ``tracking``); it may be
+    missing from a broken installation — the loader then says so."""
+    if name not in SHIPPED:
+        raise KeyError(f"no shipped policy {name!r}; shipped: {', '.join(SHIPPED)}")
+    return Path(str(resources.files(__name__).joinpath(SHIPPED[name])))
+
+
+def resolve_policy(value: str | os.PathLike[str]) -> Path:
+    """The file ``--policy VALUE`` means: an existing file as given; else a shipped policy's
+    name (``oa``, ``tracking``); else the path as given (whose absence the loader reports)."""
+    path = Path(value)
+    if not path.exists() and os.fspath(value) in SHIPPED:
+        return shipped_policy(os.fspath(value))
+    return path
+
+
+__all__ = ["DEFAULT", "SHIPPED", "resolve_policy", "shipped_policy"]
