@@ -41,7 +41,7 @@ def main() -> None:
     ap.add_argument("--variant", choices=VARIANTS, required=True)
     ap.add_argument("--steps", type=int, default=40_000)
     ap.add_argument("--demo-steps", type=int, default=20_000)
-    ap.add_argument("--init", type=Path, default=Path("policies/oa-stage4.pt"))
+    ap.add_argument("--init", type=Path, default=Path("policies/oa.pt"))
     ap.add_argument("--out", type=Path, default=Path("runs/ablation"))
     ap.add_argument("--suite-subset", action="store_true")
     ap.add_argument("--eval-episodes", type=int, default=100)

@@ -72,7 +72,7 @@ class PolicyPath(click.ParamType):
     name = "policy"
 
     def get_metavar(self, param: click.Parameter, ctx: click.Context | None = None) -> str:
-        return "FILE|oa|tracking"
+        return "FILE|oa|oa-confined|tracking"
 
     def convert(self, value: Any, param: click.Parameter | None, ctx: click.Context | None) -> Any:
         from rmfcli.policies import resolve_policy

@@ -1,6 +1,7 @@
 """The policies shipped with rmfcli, found from any folder and addressable by name.
 
-``oa.pt`` (obstacle avoidance) and ``tracking.pt`` (the tracking controller) are package data:
+``oa.pt`` (obstacle avoidance), ``tracking.pt`` (the tracking controller) and
+``oa-confined.pt`` (obstacle avoidance after the confined-space stage 5) are package data:
 they live here, in ``rmfcli/policies/``, and are installed with the package, so ``--policy oa``
 and the default policy of ``replay`` and ``demo`` work wherever rmfcli runs. In a source
 checkout ``policies/oa.pt`` and ``policies/tracking.pt`` are relative symbolic links to these
@@ -15,7 +16,7 @@ from importlib import resources
 from pathlib import Path
 
 # name → file in this package
-SHIPPED = {"oa": "oa.pt", "tracking": "tracking.pt"}
+SHIPPED = {"oa": "oa.pt", "tracking": "tracking.pt", "oa-confined": "oa-confined.pt"}
 DEFAULT = "oa"
 
 
