@@ -67,3 +67,23 @@ def test_an_interrupt_an_extension_turned_into_its_own_error_is_still_an_interru
     assert res.exit_code == 130 and res.stderr == "rmfcli: error: interrupted\n"
     res = CliRunner().invoke(command(ValueError("a bug")), [])
     assert isinstance(res.exception, ImportError)  # anything else is still a bug, shown as one
+
+
+def test_sigterm_before_the_first_checkpoint_leaves_no_run_folder(tmp_path: Path) -> None:
+    """A run stopped before it has anything to resume from leaves nothing behind (issue 14)."""
+    out = tmp_path / "run"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "rmfcli", "train", "--stage", "1", "--steps", "20000",
+         "--demo-steps", "5000", "--eval-episodes", "0", "--no-progress", "--out", str(out)],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+    )  # fmt: skip
+    deadline = time.monotonic() + 120
+    while not (out / "config.yaml").exists() and time.monotonic() < deadline:
+        assert proc.poll() is None, proc.stderr.read() if proc.stderr else ""
+        time.sleep(0.2)
+    assert (out / "config.yaml").exists()
+    time.sleep(2.0)  # into the demonstrations: no checkpoint yet
+    proc.send_signal(signal.SIGTERM)
+    proc.communicate(timeout=60)
+    assert proc.returncode == 143
+    assert not out.exists()

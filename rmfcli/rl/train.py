@@ -300,116 +300,131 @@ def train(
         raise ConfigError("a configuration or --resume is needed")
     # Before anything is written: a bad --init must not leave a run folder behind.
     init = _init_policy(init_policy, cfg, env_config(cfg, cfg.stages[0])) if init_policy else None
+    created = False
     if not resume:
+        created = not out.exists()
         out.mkdir(parents=True, exist_ok=True)
         if (out / "checkpoint" / "state.json").exists():
             raise ConfigError(
                 f"{out} already holds a run; --resume {out} to continue it, or choose another --out"
             )
         write_text(out / "config.yaml", yaml.safe_dump(resolved_config(cfg), sort_keys=False))
-    logger = configure(str(out / "logs"), ["csv", "tensorboard"])
-    results: list[StageResult] = []
-    model: Any = None
-    done_stages = set(state.get("done_stages", []))
-    for index, stage in enumerate(cfg.stages):
-        if stage in done_stages and resume:
-            continue
-        word = _stage_word(cfg)
-        env_cfg = env_config(cfg, stage)
-        venv = make_vec_env(env_cfg, cfg.num_envs, seed=cfg.seed + 7919 * index)
-        expert = make_expert(cfg, env_cfg)
-        stage_steps = cfg.stage_steps(stage)
-        t0 = time.perf_counter()
-        fresh_stage = True
-        if resume and model is None:
-            # The checkpoint holds the latest model: mid-way through this stage, or the end of
-            # the previous one.
-            ckpt = out / "checkpoint"
-            model = load_model(cfg, str(ckpt / "model.zip"), venv, expert)
-            model.load_replay_buffer(ckpt / "buffer.pkl")
-            if state.get("stage") == stage:
-                fresh_stage = False
-                stage_start = int(state["stage_start"])
-        elif model is None:
-            model = make_model(cfg, env_cfg, venv, expert)
-            if init is not None:
-                _init_from_policy(model, init, init_policy)
-        else:
-            model.set_env(venv)
-        if hasattr(model, "expert"):  # also on --resume: the expert is not pickled
-            model.expert = expert
-            model.q_weight = stage_q_weight(cfg, stage)
-        if fresh_stage:
-            if index > 0 and not cfg.keep_buffer:
-                model.replay_buffer.reset()
-            model.set_logger(logger)
-            stage_start = int(model.num_timesteps)
-            if cfg.expert.demo_steps > 0:
-                rng = np.random.default_rng(cfg.seed + 31 * stage)
-                visited, labels = collect_demonstrations(
-                    venv, model, expert, cfg.expert.demo_steps, cfg.expert.demo_noise_std, rng
-                )
-                mse = behaviour_clone(
-                    model, labels, visited, cfg.expert.bc_epochs, cfg.seed + stage
-                )
-                log(
-                    f"{word} {stage}: {len(visited)} expert transitions, behaviour cloning MSE {mse:.4f}"
-                )
-                if cfg.expert.critic_warmup_updates > 0:
-                    model.train(
-                        gradient_steps=cfg.expert.critic_warmup_updates,
-                        batch_size=cfg.algo.batch_size,
+    try:
+        logger = configure(str(out / "logs"), ["csv", "tensorboard"])
+        results: list[StageResult] = []
+        model: Any = None
+        done_stages = set(state.get("done_stages", []))
+        for index, stage in enumerate(cfg.stages):
+            if stage in done_stages and resume:
+                continue
+            word = _stage_word(cfg)
+            env_cfg = env_config(cfg, stage)
+            venv = make_vec_env(env_cfg, cfg.num_envs, seed=cfg.seed + 7919 * index)
+            expert = make_expert(cfg, env_cfg)
+            stage_steps = cfg.stage_steps(stage)
+            t0 = time.perf_counter()
+            fresh_stage = True
+            if resume and model is None:
+                # The checkpoint holds the latest model: mid-way through this stage, or the end of
+                # the previous one.
+                ckpt = out / "checkpoint"
+                model = load_model(cfg, str(ckpt / "model.zip"), venv, expert)
+                model.load_replay_buffer(ckpt / "buffer.pkl")
+                if state.get("stage") == stage:
+                    fresh_stage = False
+                    stage_start = int(state["stage_start"])
+            elif model is None:
+                model = make_model(cfg, env_cfg, venv, expert)
+                if init is not None:
+                    _init_from_policy(model, init, init_policy)
+            else:
+                model.set_env(venv)
+            if hasattr(model, "expert"):  # also on --resume: the expert is not pickled
+                model.expert = expert
+                model.q_weight = stage_q_weight(cfg, stage)
+            if fresh_stage:
+                if index > 0 and not cfg.keep_buffer:
+                    model.replay_buffer.reset()
+                model.set_logger(logger)
+                stage_start = int(model.num_timesteps)
+                if cfg.expert.demo_steps > 0:
+                    rng = np.random.default_rng(cfg.seed + 31 * stage)
+                    visited, labels = collect_demonstrations(
+                        venv, model, expert, cfg.expert.demo_steps, cfg.expert.demo_noise_std, rng
                     )
-        model.set_logger(logger)
-        run_state = {"stage": stage, "stage_start": stage_start, "done_stages": sorted(done_stages)}
-        remaining = stage_start + stage_steps - int(model.num_timesteps)
-        if remaining > 0:
-            callbacks = [
-                EpochStats(out / "epochs.csv", stage, stage_start, stage_steps, show_progress),
-                Checkpoint(out, cfg.checkpoint_steps, run_state),
-            ]
-            model.learn(
-                total_timesteps=remaining,
-                callback=callbacks,
-                reset_num_timesteps=False,
-                log_interval=None,
-            )
-        wall = time.perf_counter() - t0
-        stage_dir = out / f"stage-{stage}"
-        policy_path = _export(model, cfg, env_cfg, stage, stage_dir / "policy.pt")
-        evaluation: dict[str, Any] = {}
-        if cfg.eval_episodes > 0:
-            from rmfcli.rl.policy_file import load_policy
-
-            evaluation = evaluate(
-                load_policy(policy_path), env_cfg, cfg.eval_episodes, seed=cfg.seed
-            )
-        evaluation.update(
-            {
+                    mse = behaviour_clone(
+                        model, labels, visited, cfg.expert.bc_epochs, cfg.seed + stage
+                    )
+                    log(
+                        f"{word} {stage}: {len(visited)} expert transitions, behaviour cloning MSE {mse:.4f}"
+                    )
+                    if cfg.expert.critic_warmup_updates > 0:
+                        model.train(
+                            gradient_steps=cfg.expert.critic_warmup_updates,
+                            batch_size=cfg.algo.batch_size,
+                        )
+            model.set_logger(logger)
+            run_state = {
                 "stage": stage,
-                "steps": stage_steps,
-                "wall_s": wall,
-                "global_step": int(model.num_timesteps),
+                "stage_start": stage_start,
+                "done_stages": sorted(done_stages),
             }
-        )
-        write_json(stage_dir / "eval.json", evaluation)
-        done_stages.add(stage)
-        save_checkpoint(
-            model, out / "checkpoint", {**run_state, "done_stages": sorted(done_stages)}
-        )
-        venv.close()
-        if cfg.eval_episodes > 0:
-            log(
-                f"{word} {stage}: {stage_steps} steps in {wall / 60:.1f} min; evaluation over "
-                f"{evaluation['episodes']} episodes: success {evaluation['success_rate']:.0%}, "
-                f"collisions {evaluation['collision_rate']:.0%}"
+            remaining = stage_start + stage_steps - int(model.num_timesteps)
+            if remaining > 0:
+                callbacks = [
+                    EpochStats(out / "epochs.csv", stage, stage_start, stage_steps, show_progress),
+                    Checkpoint(out, cfg.checkpoint_steps, run_state),
+                ]
+                model.learn(
+                    total_timesteps=remaining,
+                    callback=callbacks,
+                    reset_num_timesteps=False,
+                    log_interval=None,
+                )
+            wall = time.perf_counter() - t0
+            stage_dir = out / f"stage-{stage}"
+            policy_path = _export(model, cfg, env_cfg, stage, stage_dir / "policy.pt")
+            evaluation: dict[str, Any] = {}
+            if cfg.eval_episodes > 0:
+                from rmfcli.rl.policy_file import load_policy
+
+                evaluation = evaluate(
+                    load_policy(policy_path), env_cfg, cfg.eval_episodes, seed=cfg.seed
+                )
+            evaluation.update(
+                {
+                    "stage": stage,
+                    "steps": stage_steps,
+                    "wall_s": wall,
+                    "global_step": int(model.num_timesteps),
+                }
             )
-        results.append(
-            StageResult(cfg.controller, stage, stage_steps, wall, evaluation, policy_path)
-        )
-        with atomic_path(out / "policy.pt") as tmp:
-            shutil.copyfile(policy_path, tmp)
-        plot_curves(
-            out / "epochs.csv", out / "curves.png", title=f"{cfg.preset} preset, {cfg.controller}"
-        )
-    return results
+            write_json(stage_dir / "eval.json", evaluation)
+            done_stages.add(stage)
+            save_checkpoint(
+                model, out / "checkpoint", {**run_state, "done_stages": sorted(done_stages)}
+            )
+            venv.close()
+            if cfg.eval_episodes > 0:
+                log(
+                    f"{word} {stage}: {stage_steps} steps in {wall / 60:.1f} min; evaluation over "
+                    f"{evaluation['episodes']} episodes: success {evaluation['success_rate']:.0%}, "
+                    f"collisions {evaluation['collision_rate']:.0%}"
+                )
+            results.append(
+                StageResult(cfg.controller, stage, stage_steps, wall, evaluation, policy_path)
+            )
+            with atomic_path(out / "policy.pt") as tmp:
+                shutil.copyfile(policy_path, tmp)
+            plot_curves(
+                out / "epochs.csv",
+                out / "curves.png",
+                title=f"{cfg.preset} preset, {cfg.controller}",
+            )
+        return results
+    except BaseException:
+        # Stopped (SIGINT, SIGTERM, an error) before its first checkpoint: the folder holds
+        # nothing to resume from, so none is left behind.
+        if created and not (out / "checkpoint" / "state.json").exists():
+            shutil.rmtree(out, ignore_errors=True)
+        raise
