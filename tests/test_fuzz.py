@@ -24,12 +24,13 @@ import pytest
 import yaml
 from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
+from policy_fixtures import oa_metadata
 
 from rmfcli.errors import ConfigError, PolicyError, RmfError, WorldError
 from rmfcli.features import FeatureParams
 from rmfcli.pointcloud2 import CloudLayout, DecodedCloud, PointField, decode, encode
 from rmfcli.replay import read_waypoint_file
-from rmfcli.rl.policy_file import check_metadata, policy_metadata
+from rmfcli.rl.policy_file import check_metadata
 from rmfcli.sim.world import World
 from rmfcli.sim.world_file import MAX_OBSTACLES, parse_world
 
@@ -213,18 +214,7 @@ JSON = st.recursive(
 
 
 def _good() -> dict[str, Any]:
-    return policy_metadata(
-        task="oa",
-        features=FeatureParams(),
-        lidar_profile="os1-64",
-        decision_hz=10,
-        action_scale_mps2=1.0,
-        observation_size=30,
-        preset="default",
-        stage=1,
-        steps=0,
-        seed=0,
-    )
+    return oa_metadata(preset="default")
 
 
 @st.composite

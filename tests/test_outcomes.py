@@ -13,12 +13,11 @@ import numpy as np
 import pytest
 import torch
 from click.testing import CliRunner
+from policy_fixtures import save_oa_policy
 from torch import nn
 
 from rmfcli.cli import cli
-from rmfcli.features import FeatureParams
 from rmfcli.flight import OUTCOMES, fly_episode
-from rmfcli.rl.policy_file import policy_metadata, save_policy
 
 # No floor, no solid: nothing to hit, only the world's extent (spawn and goal, + 5 m) to leave.
 SKY_WORLD = """name: sky
@@ -52,19 +51,7 @@ class RaisesInFlight(nn.Module):
 
 
 def policy_file(path: Path, module: nn.Module) -> Path:
-    meta = policy_metadata(
-        task="oa",
-        features=FeatureParams(),
-        lidar_profile="os1-64",
-        decision_hz=10,
-        action_scale_mps2=1.0,
-        observation_size=30,
-        preset="test",
-        stage=1,
-        steps=0,
-        seed=0,
-    )
-    return save_policy(torch.jit.script(module), meta, path)
+    return save_oa_policy(path, module)
 
 
 def evaluate_sky(tmp_path: Path, module: nn.Module, episodes: int = 1) -> tuple[Any, dict]:

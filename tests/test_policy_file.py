@@ -10,28 +10,17 @@ from typing import Any
 import pytest
 import torch
 from click.testing import CliRunner
+from policy_fixtures import oa_metadata
 from torch import nn
 
 from rmfcli.cli import cli
 from rmfcli.errors import PolicyError
 from rmfcli.features import FeatureParams
-from rmfcli.rl.policy_file import METADATA_FILE, check_metadata, load_policy, policy_metadata
+from rmfcli.rl.policy_file import METADATA_FILE, check_metadata, load_policy
 
 
 def good_metadata(**changes: Any) -> dict[str, Any]:
-    meta = policy_metadata(
-        task="oa",
-        features=FeatureParams(),
-        lidar_profile="os1-64",
-        decision_hz=10,
-        action_scale_mps2=1.0,
-        observation_size=30,
-        preset="test",
-        stage=1,
-        steps=0,
-        seed=0,
-    )
-    meta.update(changes)
+    meta = oa_metadata(**changes)
     return meta
 
 

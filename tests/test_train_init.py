@@ -10,28 +10,15 @@ from pathlib import Path
 import pytest
 import torch
 from click.testing import CliRunner
+from policy_fixtures import save_oa_policy
 from torch import nn
 
 from rmfcli.cli import cli
-from rmfcli.features import FeatureParams
 from rmfcli.rl.networks import ExportedActor
-from rmfcli.rl.policy_file import policy_metadata, save_policy
 
 
 def _save(path: Path, module: nn.Module) -> Path:
-    meta = policy_metadata(
-        task="oa",
-        features=FeatureParams(),
-        lidar_profile="os1-64",
-        decision_hz=10,
-        action_scale_mps2=1.0,
-        observation_size=30,
-        preset="default",
-        stage=1,
-        steps=0,
-        seed=0,
-    )
-    return save_policy(torch.jit.script(module.eval()), meta, path)
+    return save_oa_policy(path, module)
 
 
 def mlp(*sizes: int) -> nn.Sequential:
