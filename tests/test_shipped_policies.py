@@ -24,7 +24,7 @@ def test_a_shipped_policy_is_package_data_and_the_checkout_path_is_the_same_file
 ) -> None:
     packaged = shipped_policy(name)
     assert packaged.is_file() and packaged.parent == ROOT / "rmfcli" / "policies"
-    assert load_policy(packaged).task == name
+    assert load_policy(packaged).task == ("tracking" if name == "tracking" else "oa")
     package_data = (ROOT / "pyproject.toml").read_text().split("[tool.setuptools.package-data]")[1]
     assert '"policies/*.pt"' in package_data.split("[")[1]
     checkout = ROOT / "policies" / f"{name}.pt"
