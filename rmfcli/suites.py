@@ -11,9 +11,12 @@ A suite's worlds belong to groups (``tunnel/hard`` …) over which the report is
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 from rmfcli.errors import ConfigError
-from rmfcli.sim.world import World
+
+if TYPE_CHECKING:  # the CLI imports SUITES for its options: no numpy at `rmfcli --help`
+    from rmfcli.sim.world import World
 
 SUITES = ("thesis", "confined")
 # Difficulty levels of the confined suite: clutter grows with the number (generate.py).

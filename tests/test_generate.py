@@ -235,6 +235,8 @@ def test_cli_writes_a_world_that_loads_back_equal(tmp_path: Path) -> None:
     [
         (["cave", "--seed", "1", "-o", "w.yaml"], "unknown world kind 'cave'"),
         (["mine", "--seed", "1", "--difficulty", "1.5", "-o", "w.yaml"], "difficulty"),
+        (["mine", "--seed", "1", "--difficulty", "nan", "-o", "w.yaml"], "difficulty"),
+        (["mine", "--seed", "9" * 5000, "-o", "w.yaml"], "seed"),
         (["shaft", "--seed", "1", "-o", "w.txt"], "must end in .yaml"),
     ],
 )

@@ -10,6 +10,7 @@ import click
 
 from rmfcli.cli import cli, output_file, user_errors
 from rmfcli.commands import options as opt
+from rmfcli.suites import SUITES
 
 if TYPE_CHECKING:
     from rmfcli.sim.lidar import LidarNoise
@@ -117,6 +118,9 @@ def _fmt(value: Any, spec: str = ".2f") -> str:
     return "—" if value is None else format(value, spec)
 
 
+# The evaluation table lists each world up to this many; a bigger suite shows its groups.
+MAX_WORLD_ROWS = 12
+
 # -- evaluate ---------------------------------------------------------------------------------
 
 
@@ -140,7 +144,7 @@ def _fmt(value: Any, spec: str = ".2f") -> str:
 @click.option(
     "--suite",
     "suite_names",
-    type=click.Choice(["thesis", "confined"]),
+    type=click.Choice(SUITES),
     multiple=True,
     help="A benchmark suite: `thesis` (the seven worlds) or `confined` (63 generated tunnels, "
     "mines and shafts on held-out seeds); reported per kind and difficulty too.",
@@ -328,10 +332,11 @@ def _print_evaluation(report: dict[str, Any]) -> None:
         "rest timed out; wp: waypoints reached (mean); dev.: mean/max distance to the reference "
         "polyline; clear.: smallest LiDAR range; ms: one decision"
     )
-    rows = [*report["worlds"].items()]
-    if "groups" in report:  # a suite: its worlds are many, its groups say more
-        rows = [r for r in rows if len(rows) <= 12] + list(report["groups"].items())
-    rows.append(("overall", report["overall"]))
+    rows = list(report["worlds"].items())
+    groups = list(report.get("groups", {}).items())
+    if len(rows) > MAX_WORLD_ROWS and groups:  # a suite: its worlds are many, its groups say more
+        rows = []
+    rows += [*groups, ("overall", report["overall"])]
     for name, w in rows:
         wp = _fmt(w["waypoints_reached"], ".3g")
         if "waypoints_total" in w:

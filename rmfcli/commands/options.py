@@ -106,6 +106,7 @@ SPAWN_JITTER_M = Real(0.0, MAX_SPAWN_JITTER_M)
 WAYPOINT_CLEARANCE_M = Real(0.0, MAX_WAYPOINT_CLEARANCE_M, lo_open=True)
 WAYPOINT_SPACING_M = Real(MIN_WAYPOINT_SPACING_M, MAX_WAYPOINT_SPACING_M)
 DURATION_S = Real(0.0, MAX_DURATION_S, lo_open=True)
+DIFFICULTY = Real(0.0, 1.0)
 
 # --lidar-noise KEY=VALUE: the key's LidarNoise field and its limits (checked in
 # ``fly_commands.parse_lidar_noise``, where the text is taken apart).
@@ -130,7 +131,8 @@ def _number(x: float | None) -> str:
 
 # What docs/cli.md states: (options, unit, type, why).
 LIMITS: list[tuple[str, str, click.IntRange | click.FloatRange, str]] = [
-    ("--seed (evaluate, train, dataset mine)", "", SEED, "numpy seeds are 32-bit"),
+    ("--seed (evaluate, train, dataset mine, worlds generate)", "", SEED, "numpy seeds are 32-bit"),
+    ("--difficulty (worlds generate)", "", DIFFICULTY, "0 clean … 1 hard"),
     ("--episodes (evaluate)", "per world", EPISODES, "more is weeks of flying"),
     ("--eval-episodes (train)", "per stage", EVAL_EPISODES, "as --episodes; 0: none"),
     ("--steps, --checkpoint-steps (train)", "steps", STEPS, "a month of a 2-core machine"),

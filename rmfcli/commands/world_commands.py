@@ -10,6 +10,7 @@ from typing import TYPE_CHECKING, Any
 import click
 
 from rmfcli.cli import cli, output_file, user_errors
+from rmfcli.commands import options as opt
 
 if TYPE_CHECKING:
     from rmfcli.sim.world import World
@@ -179,13 +180,13 @@ def show_cmd(world: str, plot_path: Path | None, lidar_profile: str, as_json: bo
 @click.argument("kind")
 @click.option(
     "--seed",
-    type=int,
+    type=opt.SEED,
     required=True,
-    help="Any integer; with KIND and --difficulty it fixes the world.",
+    help="With KIND and --difficulty it fixes the world.",
 )
 @click.option(
     "--difficulty",
-    type=float,
+    type=opt.DIFFICULTY,
     default=0.5,
     show_default=True,
     help="0 (wide passages, no clutter) … 1 (narrower, much clutter).",
