@@ -115,6 +115,16 @@ def bench_features(repeats: int = 200) -> dict[str, Any]:
     return out
 
 
+def _fly_actions(env: Any, actions: np.ndarray) -> float:
+    """Step ``env`` through ``actions`` (resetting when an episode ends); wall seconds."""
+    t0 = time.perf_counter()
+    for a in actions:
+        _, _, term, trunc, _ = env.step(a)
+        if term or trunc:
+            env.reset()
+    return time.perf_counter() - t0
+
+
 def bench_env(steps: int = 600) -> dict[str, Any]:
     """Environment steps/s, stage 4, os1-64, zero action with resets, per backend, and where
     the time of a step goes."""
@@ -147,12 +157,7 @@ def bench_env(steps: int = 600) -> dict[str, Any]:
         actions = rng.uniform(-1, 1, (n, 3)).astype(np.float32)
         for key in parts:
             parts[key] = 0.0
-        t0 = time.perf_counter()
-        for a in actions:
-            _, _, term, trunc, _ = env.step(a)
-            if term or trunc:
-                env.reset()
-        wall = time.perf_counter() - t0
+        wall = _fly_actions(env, actions)
         env.close()
         share = {k: v / wall for k, v in parts.items()}
         share["rest"] = max(0.0, 1.0 - sum(share.values()))
@@ -185,12 +190,7 @@ def bench_confined(steps: int = 600) -> dict[str, Any]:
         env = RmfEnv(world=world, **kwargs)
         env.reset(seed=0)
         setup = time.perf_counter() - t0
-        t0 = time.perf_counter()
-        for a in actions:
-            _, _, term, trunc, _ = env.step(a)
-            if term or trunc:
-                env.reset()
-        wall = time.perf_counter() - t0
+        wall = _fly_actions(env, actions)
         env.close()
         out[name] = {
             "steps_per_s": steps / wall,
