@@ -15,6 +15,7 @@ from typing import Any, Literal
 import numpy as np
 import pytest
 import torch
+import yaml
 from click.testing import CliRunner
 
 from rmfcli.cli import cli
@@ -169,9 +170,20 @@ def test_task_names_what_train_learns_and_the_old_controller_spelling_still_work
 
 
 @pytest.mark.parametrize(
+    ("text", "stages"), [("3", [3]), ("1-4", [1, 2, 3, 4]), ("all", [1, 2, 3, 4, 5])]
+)
+def test_stage_takes_a_stage_a_range_or_all(text: str, stages: list[int]) -> None:
+    result = CliRunner().invoke(cli, ["train", "--stage", text, "--print-config"])
+    assert result.exit_code == 0, result.output
+    assert yaml.safe_load(result.stdout)["stages"] == stages
+
+
+@pytest.mark.parametrize(
     ("args", "needle"),
     [
         (["--stage", "6"], "--stage"),
+        (["--stage", "4-2"], "--stage"),
+        (["--stage", "one"], "--stage"),
         (["--steps", "0"], "--steps"),
         (["--steps", "-3"], "--steps"),
         (["--resume", "/nonexistent/run"], "not a training run"),

@@ -17,8 +17,9 @@ from rmfcli.commands import options as opt
     "--stage",
     default="1",
     show_default=True,
-    type=click.Choice(["1", "2", "3", "4", "5", "all"]),
-    help="Obstacle-avoidance stage (5: confined space); `all` runs 1→5 carrying the weights over.",
+    metavar="N|A-B|all",
+    help="Obstacle-avoidance stage 1–5 (5: confined space), a range such as 1-4 (the thesis' "
+    "curriculum), or all (1-5); weights carry over from stage to stage.",
 )
 @click.option(
     "--task",
@@ -166,7 +167,7 @@ def train(
             raise ConfigError(
                 "--session is for --task tracking; use --stage for obstacle avoidance"
             )
-        stages: tuple[int, ...] = (1, 2, 3, 4, 5) if stage == "all" else (int(stage),)
+        stages = _stages(stage)
     else:
         stages = (1, 2) if session in (None, "all") else (int(session),)
     from dataclasses import replace
@@ -198,6 +199,24 @@ def train(
         cfg, out, init_policy=init_policy, log=click.echo, show_progress=not no_progress
     )
     _summary(results, out)
+
+
+def _stages(text: str) -> tuple[int, ...]:
+    """``--stage`` as the stages to run in order: ``3``, ``1-4`` or ``all`` (1 to 5)."""
+    from rmfcli.errors import ConfigError
+    from rmfcli.sim.stages import STAGES
+
+    first, last = min(STAGES), max(STAGES)
+    lo, _, hi = (f"{first}-{last}" if text == "all" else text).partition("-")
+    try:
+        a, b = int(lo), int(hi or lo)
+    except ValueError:
+        a = b = 0
+    if not first <= a <= b <= last:
+        raise ConfigError(
+            f"--stage {text!r}: give a stage {first}–{last}, a range such as 1-4, or all"
+        )
+    return tuple(range(a, b + 1))
 
 
 def _elevation_band(text: str | None) -> dict[str, float] | None:
