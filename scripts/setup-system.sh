@@ -21,7 +21,7 @@ apt_install() {
     APT_UPDATED=1
   fi
   for pkg in "$@"; do
-    apt-cache policy "$pkg" 2>/dev/null | grep -q 'Candidate: [^(]' || return 1
+    apt-cache policy "$pkg" 2>/dev/null | grep 'Candidate: [^(]' >/dev/null || return 1
   done
   say "installing $* with apt"
   DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y -qq "$@" >/dev/null
@@ -57,7 +57,9 @@ if ! "$PYTHON" -c 'import ensurepip, venv' 2>/dev/null; then
 fi
 
 # -- libusb for Open3D --------------------------------------------------------------------------
-if ! ldconfig -p 2>/dev/null | grep -q 'libusb-1.0.so.0'; then
+# grep reads all of ldconfig's output: with pipefail, grep -q's early exit can fail the pipe
+# (SIGPIPE) and report a library that is there as missing.
+if ! ldconfig -p 2>/dev/null | grep 'libusb-1.0.so.0' >/dev/null; then
   if ! apt_install libusb-1.0-0; then
     say "libusb-1.0 not found (Open3D needs it): install libusb-1.0-0 (Debian/Ubuntu) or libusb1 (Fedora)"
     exit 1
