@@ -253,6 +253,12 @@ def run_all(quick: bool = False) -> dict[str, Any]:
         pass
     else:
         result["data"] = run_data_benchmarks()
+    from rmfcli.bench_sources import run_sources_benchmarks
+
+    result["sources"] = run_sources_benchmarks(quick)
+    from rmfcli.bench_parallel import bench_parallel
+
+    result["parallel"] = bench_parallel(episodes=8 if quick else 30, rounds=1 if quick else 2)
     return result
 
 
@@ -359,6 +365,20 @@ def markdown(result: dict[str, Any]) -> str:
             *replay_markdown_rows(result["replay"]),
             "",
         ]
+    sources = result.get("sources")
+    if sources:
+        lines += [
+            "## Recording sources (rmfcli/bench_sources.py)",
+            "",
+            "| what | value | goal |",
+            "|---|---|---|",
+            *sources["rows"],
+            "",
+        ]
+    if "parallel" in result:
+        from rmfcli.bench_parallel import markdown_rows as parallel_rows
+
+        lines += ["## Parallel evaluation (rmfcli/bench_parallel.py)", "", *parallel_rows(result["parallel"]), ""]  # fmt: skip
     data = result.get("data")
     if data:
         lines += ["## Recorded data", ""]

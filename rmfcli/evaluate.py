@@ -52,7 +52,11 @@ class ControllerSpec:
     lidar_profile: str = "os1-64"
     decision_hz: int = 10
     privileged: bool = False
+    safety_filter: dict[str, float] | None = None
 
+
+# ``--safety-filter``: as the policy file says (baselines: none), always, never.
+SAFETY_MODES = ("auto", "on", "off")
 
 # Not a baseline: the expert that knows the world (rmfcli.sim.planner), flown to show what
 # the confined stage teaches — a ceiling, not a competitor (it reads no LiDAR at all).
@@ -64,6 +68,7 @@ def controller_spec(
     baseline: str | None,
     tasks: Sequence[str] = ("oa",),
     feature_overrides: dict[str, Any] | None = None,
+    safety_filter: str = "auto",
 ) -> ControllerSpec:
     """The controller of ``--policy FILE`` or ``--controller NAME`` (``controllers.BASELINES``).
 
@@ -71,15 +76,22 @@ def controller_spec(
     both (``TASKS``); replay and demo feed LiDAR features and take ``oa`` only.
     ``feature_overrides`` (``FeatureParams`` fields: ``replay --sectors`` …) change the
     feature layout: a baseline is built on the changed layout; a policy must have been trained
-    on it.
+    on it. ``safety_filter`` (``SAFETY_MODES``) puts the controller behind the LiDAR safety
+    filter (``rmfcli.safety``): ``auto`` as the policy file says (a policy that learned behind
+    it flies behind it; a baseline flies bare, as designed), ``on`` with the policy's settings
+    or the defaults, ``off`` never.
 
     Raises:
         PolicyError: a missing or foreign policy file, a policy of a task not in ``tasks``, a
             policy trained on other features than the overrides ask for.
-        ConfigError: both or neither given.
+        ConfigError: both or neither given; an unknown safety mode.
     """
     from rmfcli.controllers import BASELINES, PotentialFieldController, baseline_gains
 
+    if safety_filter not in SAFETY_MODES:
+        raise ConfigError(
+            f"unknown safety filter mode {safety_filter!r}; modes are {', '.join(SAFETY_MODES)}"
+        )
     if (policy_path is None) == (baseline is None):
         raise ConfigError(
             f"give exactly one of --policy FILE or --controller {'|'.join(BASELINES)}"
@@ -92,7 +104,10 @@ def controller_spec(
             raise ConfigError(f"unknown controller {name!r}; known: {', '.join(BASELINES)}")
         features = replace(FeatureParams(), **(feature_overrides or {}))
         make = functools.partial(PotentialFieldController, features, baseline_gains(name))
-        return ControllerSpec(name, make, features=features)
+        safety: dict[str, float] | None = {} if safety_filter == "on" else None
+        return ControllerSpec(
+            name, _behind_filter(make, features, safety), features=features, safety_filter=safety
+        )
     from rmfcli.rl.policy_file import load_policy
 
     policy = load_policy(policy_path)
@@ -110,14 +125,33 @@ def controller_spec(
             f"{policy_path}: actions scaled by {meta['action_scale_mps2']} m/s², but the "
             "simulator's a_max is 1 m/s²"
         )
+    trained_behind = meta.get("safety_filter")
+    safety = {
+        "auto": trained_behind,
+        "on": trained_behind if trained_behind is not None else {},
+        "off": None,
+    }[safety_filter]
     return ControllerSpec(
         name=str(policy_path),
-        make=lambda: policy,
+        make=_behind_filter(lambda: policy, policy.features, safety),
         task=cast("Task", policy.task),
         features=policy.features,
         lidar_profile=str(meta.get("lidar_profile", "os1-64")),
         decision_hz=int(meta.get("decision_hz", 10)),
+        safety_filter=safety,
     )
+
+
+def _behind_filter(
+    make: Callable[[], Controller], features: FeatureParams, safety: dict[str, float] | None
+) -> Callable[[], Controller]:
+    """``make``, or a maker of its controller behind the safety filter of ``safety``."""
+    if safety is None:
+        return make
+    from rmfcli.safety import FilteredController, SafetyFilter, SafetyParams
+
+    params = SafetyParams.from_dict(safety)
+    return lambda: FilteredController(make(), SafetyFilter(features, params))
 
 
 def _no_controller() -> Controller:
@@ -146,6 +180,8 @@ def world_summary(runs: Sequence[FlightResult]) -> dict[str, Any]:
 
     n = len(runs)
     clear = [r.min_clearance_m for r in runs if math.isfinite(r.min_clearance_m)]
+    # An episode that gave no result (``failed_flight``) has no path: NaN, left out.
+    deviations = [r.max_path_deviation_m for r in runs if math.isfinite(r.max_path_deviation_m)]
     return {
         "episodes": n,
         "success_rate": round(sum(r.success for r in runs) / n, 4) if n else 0.0,
@@ -159,9 +195,7 @@ def world_summary(runs: Sequence[FlightResult]) -> dict[str, Any]:
         "time_s": mean([r.time_s for r in runs]),
         "path_length_m": mean([r.path_length_m for r in runs]),
         "mean_path_deviation": mean([r.mean_path_deviation_m for r in runs]),
-        "max_path_deviation": (
-            round(max(r.max_path_deviation_m for r in runs), 4) if runs else None
-        ),
+        "max_path_deviation": round(max(deviations), 4) if deviations else None,
         "min_clearance": round(min(clear), 4) if clear else None,
         "decision_ms": mean([r.decision_ms for r in runs]),
     }
@@ -188,6 +222,200 @@ def record_path_for(record: Path, world: str, several: bool) -> Path:
     return record.with_name(f"{record.stem}-{world}{record.suffix}") if several else record
 
 
+@dataclass(frozen=True)
+class ControllerSource:
+    """How a worker process makes the controller a ``ControllerSpec`` describes: a loaded
+    policy cannot be pickled (TorchScript), so the policy file's bytes travel instead — to
+    local workers and to every machine of a Ray cluster alike, which need not share a disk.
+
+    Attributes:
+        name: the report's name of the controller (the spec's, the policy's path as given).
+        policy: the policy file's content; None for a baseline.
+        baseline: the ``--controller`` name; None for a policy.
+        tasks: the policy tasks the command accepts (``controller_spec``).
+        safety_filter: ``controller_spec``'s mode (``SAFETY_MODES``).
+        factory: instead of the above, a picklable function making the spec (tests).
+    """
+
+    name: str
+    policy: bytes | None = None
+    baseline: str | None = None
+    tasks: tuple[str, ...] = TASKS
+    safety_filter: str = "auto"
+    factory: Callable[[], ControllerSpec] | None = None
+
+    @classmethod
+    def of(
+        cls,
+        policy_path: Path | None,
+        baseline: str | None,
+        tasks: Sequence[str] = TASKS,
+        safety_filter: str = "auto",
+    ) -> ControllerSource:
+        """The source of ``controller_spec(policy_path, baseline, tasks, safety_filter=…)``."""
+        if policy_path is not None:
+            data = Path(policy_path).read_bytes()
+            return cls(str(policy_path), data, None, tuple(tasks), safety_filter)
+        return cls(str(baseline), None, baseline, tuple(tasks), safety_filter)
+
+    def spec(self) -> ControllerSpec:
+        """The spec, built once per process (loading a policy takes a trial forward pass)."""
+        return _built_spec(self)
+
+
+@functools.lru_cache(maxsize=4)
+def _built_spec(source: ControllerSource) -> ControllerSpec:
+    if source.factory is not None:
+        return source.factory()
+    if source.policy is None:
+        return controller_spec(
+            None, source.baseline, tasks=source.tasks, safety_filter=source.safety_filter
+        )
+    import tempfile
+
+    # load_policy reads a file; the bytes are written to a private one and loaded at once.
+    with tempfile.TemporaryDirectory(prefix="rmfcli-policy-") as folder:
+        path = Path(folder) / "policy.pt"
+        path.write_bytes(source.policy)
+        spec = controller_spec(path, None, tasks=source.tasks, safety_filter=source.safety_filter)
+    return replace(spec, name=source.name)
+
+
+@dataclass(frozen=True)
+class EvaluationJob:
+    """What every episode of one evaluation shares (sent once to each worker).
+
+    Attributes:
+        token: tells this evaluation's cached environments from another's in a long-lived
+            (Ray) worker.
+        worlds: the worlds as flown (collision-free waypoints already inserted).
+        source: the controller.
+        lidar_noise / spawn_jitter_m: as ``evaluate``'s.
+    """
+
+    token: str
+    worlds: tuple[World, ...]
+    source: ControllerSource
+    lidar_noise: LidarNoise
+    spawn_jitter_m: float
+
+
+@dataclass(frozen=True)
+class Episode:
+    """One task: episode ``episode`` (seed ``seed``) of world ``world`` (an index)."""
+
+    world: int
+    episode: int
+    seed: int
+
+
+# Per process: the environment (and controller) of the world flown last. Episodes are handed
+# out world by world, so a worker mostly flies one world after another and builds each
+# environment (PyBullet, the Embree scene) once, as the sequential loop does; one is kept, so
+# a 63-world suite does not hold 63 simulators.
+_ENV_CACHE: dict[tuple[str, int], tuple[Any, Controller]] = {}
+
+
+def _environment(job: EvaluationJob, world_index: int) -> tuple[Any, Controller]:
+    key = (job.token, world_index)
+    if key not in _ENV_CACHE:
+        release_environments()
+        from rmfcli.sim.env import RmfEnv
+
+        spec = job.source.spec()
+        env = RmfEnv(
+            task=spec.task,
+            world=job.worlds[world_index],
+            spawn_jitter_m=job.spawn_jitter_m,
+            lidar_noise=job.lidar_noise,
+            features=spec.features,
+            lidar_profile=spec.lidar_profile,
+            decision_hz=spec.decision_hz,
+            privileged_expert=spec.privileged,
+        )
+        controller = (lambda _obs, env=env: env.expert_action()) if spec.privileged else spec.make()
+        _ENV_CACHE[key] = (env, controller)
+    return _ENV_CACHE[key]
+
+
+def release_environments() -> None:
+    """Close the cached environments of this process."""
+    while _ENV_CACHE:
+        env, _ = _ENV_CACHE.popitem()[1]
+        env.close()
+
+
+def _reference(world: World) -> np.ndarray:
+    return np.vstack([np.asarray(world.spawn)[None], world.waypoint_array()])
+
+
+def fly_task(job: EvaluationJob, episode: Episode, recorder: Any = None) -> FlightResult:
+    """Fly one episode of ``job`` (in whichever process runs it): the same environment, seed
+    and controller reset as the sequential loop, so the result does not depend on where, or
+    after which other episodes, it was flown."""
+    env, controller = _environment(job, episode.world)
+    world = job.worlds[episode.world]
+    return fly_episode(
+        env, controller, seed=episode.seed, recorder=recorder, reference_path=_reference(world)
+    )
+
+
+def _flown_as(spec: ControllerSpec) -> tuple[Any, ...]:
+    """What of a spec decides how its episodes fly (all but the controller object)."""
+    return tuple(getattr(spec, f) for f in ControllerSpec.__dataclass_fields__ if f != "make")
+
+
+def failed_flight(world: World, message: str) -> FlightResult:
+    """The record of an episode that gave no result (its worker died, or something other
+    than the controller raised): an ``error`` outcome, counted like any other episode."""
+    return FlightResult(
+        success=False,
+        collision=False,
+        waypoints_reached=0,
+        waypoints_total=len(world.waypoints),
+        time_s=math.nan,
+        path_length_m=math.nan,
+        min_clearance_m=math.inf,
+        decision_ms=math.nan,
+        reward=math.nan,
+        trajectory=np.asarray(world.spawn, dtype=np.float64)[None],
+        error=message,
+    )
+
+
+def _fly_recorded(
+    job: EvaluationJob,
+    episode: Episode,
+    path: Path,
+    spec: ControllerSpec,
+    cloud_every: int | None,
+    recordings: list[str],
+) -> FlightResult:
+    """An episode flown in this process with a recording (a local file)."""
+    from rmfcli.sim.mesh import world_mesh
+    from rmfcli.viz.rerun_log import make_recorder
+
+    world = job.worlds[episode.world]
+    recorder = make_recorder(
+        path,
+        application=f"rmfcli-evaluate-{world.name}",
+        features=spec.features,
+        **({"cloud_every": cloud_every} if cloud_every else {}),
+    )
+    ok = False
+    try:
+        recorder.log_world_mesh(*world_mesh(world))
+        recorder.log_waypoints(world.waypoint_array())
+        recorder.log_reference_path(_reference(world))
+        result = fly_task(job, episode, recorder)
+        ok = True
+    finally:
+        written = recorder.close(ok=ok)
+        if written is not None:
+            recordings.append(str(written))
+    return result
+
+
 def evaluate(
     worlds: Sequence[World],
     spec: ControllerSpec,
@@ -203,6 +431,9 @@ def evaluate(
     collision_free: bool = False,
     waypoint_clearance_m: float = DEFAULT_CLEARANCE_M,
     groups: Sequence[str] | None = None,
+    workers: int = 1,
+    ray_address: str | None = None,
+    source: ControllerSource | None = None,
 ) -> dict[str, Any]:
     """Fly ``episodes`` episodes through each world; the report (the ``--json`` content).
 
@@ -211,11 +442,18 @@ def evaluate(
     from any solid; all worlds are planned before the first flight, so a world without such a
     route fails at once (``WorldError``). Path deviation is then measured to the flown route.
 
-    With ``record``, the first episode of each world is recorded (see ``record_path_for``).
-    With ``plot_dir``, a top view per world with every episode's trajectory is written there.
-    ``cloud_every`` sets the recording's LiDAR rate (``rerun_log.DEFAULT_CLOUD_EVERY``).
-    ``groups`` names a group per world (a suite's kind and difficulty, ``rmfcli.suites``); the
-    report then also sums the episodes of each group under ``"groups"``.
+    With ``record``, the first episode of each world is recorded (see ``record_path_for``),
+    in this process. With ``plot_dir``, a top view per world with every episode's trajectory
+    is written there. ``cloud_every`` sets the recording's LiDAR rate
+    (``rerun_log.DEFAULT_CLOUD_EVERY``). ``groups`` names a group per world (a suite's kind
+    and difficulty, ``rmfcli.suites``); the report then also sums the episodes of each group
+    under ``"groups"``.
+
+    Episodes are independent tasks (``rmfcli.parallel.run_tasks``): ``workers`` local
+    processes, or Ray at ``ray_address``; ``source`` (how a worker makes the controller) is
+    then needed. The report is the same however they ran, timings (``decision_ms``) aside. An
+    episode that gave no result (its worker died) is an ``error`` run saying so.
+    ``progress(world, done, total)`` is called before the first and after every episode.
 
     Returns:
         ``{"controller", "task", "waypoint_set", "waypoint_clearance_m", "episodes", "seed",
@@ -223,13 +461,20 @@ def evaluate(
         "waypoints_inserted", "runs": [...]}}, "overall": {...}, "recordings", "plots"}``;
         ``waypoint_set`` is ``"world"`` or ``"collision-free"``.
     """
-    from rmfcli.sim.env import RmfEnv
-    from rmfcli.sim.mesh import world_mesh
+    import uuid
+
+    from rmfcli.parallel import Done, Failure, run_tasks
     from rmfcli.sim.world_plot import plot_world
-    from rmfcli.viz.rerun_log import make_recorder
 
     if episodes < 1:
         raise ConfigError(f"--episodes must be ≥ 1, got {episodes}")
+    parallel = workers != 1 or ray_address is not None
+    if parallel and source is None:
+        raise ValueError("parallel evaluation needs the ControllerSource of the spec")
+    if parallel and source is not None and _flown_as(source.spec()) != _flown_as(spec):
+        # The workers would fly another controller than the report names (a safety-filter
+        # mode or feature override given to controller_spec but not to the source).
+        raise ValueError(f"the ControllerSource of {source.name} does not make the spec given")
     noise = lidar_noise or LidarNoise()
     cf = uses_collision_free_waypoints(spec, collision_free)
     waypoint_set = COLLISION_FREE_WAYPOINTS if cf else WORLD_WAYPOINTS
@@ -247,59 +492,59 @@ def evaluate(
         "lidar_noise": noise.to_dict(),
         "features": spec.features.to_dict(),
         "lidar_profile": spec.lidar_profile,
+        "safety_filter": spec.safety_filter,
         "worlds": {},
         "recordings": [],
         "plots": [],
     }
-    everything: list[FlightResult] = []
-    for original, world in zip(worlds, flown_worlds, strict=True):
-        env = RmfEnv(
-            task=spec.task,
-            world=world,
-            spawn_jitter_m=spawn_jitter_m,
-            lidar_noise=noise,
-            features=spec.features,
-            lidar_profile=spec.lidar_profile,
-            decision_hz=spec.decision_hz,
-            privileged_expert=spec.privileged,
+    # In this process the spec given is the controller (a caller's own controller works too);
+    # workers rebuild it from ``source``.
+    job = EvaluationJob(
+        uuid.uuid4().hex,
+        tuple(flown_worlds),
+        source if parallel and source else ControllerSource(spec.name, factory=lambda: spec),
+        noise,
+        spawn_jitter_m,
+    )
+    tasks = [Episode(w, i, seed + i) for w in range(len(flown_worlds)) for i in range(episodes)]
+    results: dict[int, FlightResult] = {}
+
+    def keep(k: int, outcome: FlightResult | Failure) -> None:
+        world = flown_worlds[tasks[k].world]
+        if isinstance(outcome, Failure):
+            outcome = failed_flight(world, outcome.message)
+        results[k] = outcome
+        if progress is not None:
+            progress(world.name, len(results), len(tasks))
+
+    if progress is not None:
+        progress(flown_worlds[0].name if flown_worlds else "", 0, len(tasks))
+    try:
+        # Recorded episodes (the first of each world) write a local file: flown here.
+        for k, task in enumerate(tasks):
+            if record is not None and task.episode == 0:
+                name = flown_worlds[task.world].name
+                path = record_path_for(record, name, len(worlds) > 1)
+                keep(k, _fly_recorded(job, task, path, spec, cloud_every, report["recordings"]))
+        rest = [k for k in range(len(tasks)) if k not in results]
+
+        def finished(d: Done[FlightResult]) -> None:
+            keep(rest[d.index], d.outcome)
+
+        run_tasks(
+            fly_task,
+            job,
+            [tasks[k] for k in rest],
+            workers=workers,
+            ray_address=ray_address,
+            on_done=finished,
         )
-        controller = (lambda _obs, env=env: env.expert_action()) if spec.privileged else spec.make()
-        reference = np.vstack([np.asarray(world.spawn)[None], world.waypoint_array()])
-        runs: list[FlightResult] = []
-        rows: list[dict[str, Any]] = []
-        try:
-            for i in range(episodes):
-                if progress is not None:
-                    progress(world.name, i, episodes)
-                recorder = None
-                if record is not None and i == 0:
-                    path = record_path_for(record, world.name, len(worlds) > 1)
-                    recorder = make_recorder(
-                        path,
-                        application=f"rmfcli-evaluate-{world.name}",
-                        features=spec.features,
-                        **({"cloud_every": cloud_every} if cloud_every else {}),
-                    )
-                ok = False
-                try:
-                    if recorder is not None:
-                        recorder.log_world_mesh(*world_mesh(world))
-                        recorder.log_waypoints(world.waypoint_array())
-                        recorder.log_reference_path(reference)
-                    result = fly_episode(
-                        env, controller, seed=seed + i, recorder=recorder, reference_path=reference
-                    )
-                    ok = True
-                finally:
-                    if recorder is not None:
-                        written = recorder.close(ok=ok)
-                        if written is not None:
-                            report["recordings"].append(str(written))
-                runs.append(result)
-                rows.append(_run_dict(result, seed + i))
-        finally:
-            env.close()
-        everything += runs
+    finally:
+        release_environments()
+    everything: list[FlightResult] = [results[k] for k in range(len(tasks))]
+    for w, (original, world) in enumerate(zip(worlds, flown_worlds, strict=True)):
+        runs = everything[w * episodes : (w + 1) * episodes]
+        rows = [_run_dict(r, seed + i) for i, r in enumerate(runs)]
         report["worlds"][world.name] = {
             **world_summary(runs),
             "waypoint_set": waypoint_set,

@@ -167,6 +167,8 @@ class Recording(NamedTuple):
         path_topic: the planner path topic, or None.
         warnings: things the user should know (no poses, scans dropped, frames).
         note: the bag's dataset note (the synthetic dataset says that it is synthetic).
+        trajectories: other sensor trajectories to show beside the flown one, (name, (S, 3)
+            metres in {w}): the recorded poses when the replay flies on estimated ones.
     """
 
     source: str
@@ -181,6 +183,7 @@ class Recording(NamedTuple):
     path_topic: str | None
     warnings: list[str]
     note: str | None
+    trajectories: tuple[tuple[str, FloatArray], ...] = ()
 
     @property
     def duration_s(self) -> float:
@@ -198,26 +201,53 @@ def load_recording(
     cloud_topic: str | None = None,
     pose_topic: str | None = None,
     path_topic: str | None = None,
+    poses_mode: str = "recorded",
+    options: Any = None,
 ) -> Recording:
-    """Read every cloud, the sensor's pose at each, and the planner path of a bag.
+    """Read every cloud, the sensor's pose at each, and the planner path of a recording.
+
+    Args:
+        bag_path: any recording ``rmfcli.sources.open_source`` reads.
+        poses_mode: ``recorded``, ``lidar-odometry`` or ``auto`` (``rmfcli.odometry``): with
+            estimated poses the planner path, which lies in the recording's world frame, is
+            not used, and the recorded trajectory (where there is one) is kept in
+            ``trajectories``, brought into the estimate's frame by the first scan's pose.
+        options: ``rmfcli.sources.SourceOptions`` (pcap metadata, frame rate, poses file).
 
     Raises:
-        BagError: a missing or unreadable bag, no PointCloud2 topic (the message lists the
+        BagError: a missing or unreadable recording, no cloud topic (the message lists the
             topics), an unknown override topic, or no usable scan.
     """
-    from rmfcli.bags import open_bag
+    from rmfcli.bags.pipelines import resolve_poses, wants_odometry
     from rmfcli.bags.reader import stitch_paths
+    from rmfcli.sources import open_source
 
     warnings: list[str] = []
-    with open_bag(bag_path) as bag:
+    trajectories: list[tuple[str, FloatArray]] = []
+    with open_source(bag_path, options) as bag:
         topic = bag.cloud_topic(cloud_topic)
         clouds = list(bag.clouds(topic, keep_fields=False))
         if not clouds:
             raise BagError(f"{bag.path}: topic {topic} has no messages")
         stamps = np.asarray([c.stamp_ns for c in clouds], dtype=np.int64)
-        poses = bag.sensor_poses(clouds[0].frame_id, stamps, pose_topic)
-        paths = bag.planner_paths(path_topic)
-        path_name = bag.path_topic(path_topic)
+        frame = clouds[0].frame_id
+        odo = wants_odometry(bag, poses_mode, frame, pose_topic)
+        if odo is not None:
+            for c in clouds:
+                odo.add(c.points)
+        poses = resolve_poses(bag, poses_mode, frame, stamps, pose_topic, odo)
+        if odo is not None:
+            recorded = bag.sensor_poses(frame, stamps, pose_topic)
+            if recorded.valid.any():
+                trajectories.append(("recorded_poses", _recorded_in_estimate(recorded)))
+        paths = bag.planner_paths(path_topic) if odo is None else []
+        path_name = bag.path_topic(path_topic) if odo is None else None
+        if odo is not None and bag.path_topic(path_topic) is not None:
+            warnings.append(
+                "the planner path is not used: it lies in the recording's world frame and the "
+                "replay flies on poses estimated from the LiDAR; waypoints follow the estimated "
+                "trajectory"
+            )
         note = bag.info_text()
     static = not poses.valid.any()
     if static:
@@ -269,7 +299,22 @@ def load_recording(
         path_topic=path_name if planner is not None else None,
         warnings=warnings,
         note=note,
+        trajectories=tuple(trajectories),
     )
+
+
+def _recorded_in_estimate(recorded: Any) -> FloatArray:
+    """(S, 3) the recorded sensor positions in the estimate's world (the body frame at the
+    first scan): ``T_body_sensor · T_world_sensor(0)⁻¹ · T_world_sensor(i)``; NaN where a scan
+    has no recorded pose."""
+    ok = recorded.valid
+    T = np.full((len(ok), 4, 4), np.nan)
+    T[ok] = (
+        make_transform(recorded.quaternions[ok], recorded.positions[ok]) @ recorded.T_body_sensor
+    )
+    first = T[int(np.argmax(ok))]
+    rel = recorded.T_body_sensor @ np.linalg.inv(first) @ T
+    return np.asarray(rel[:, :3, 3])
 
 
 def _blind_scans_warning(source: str, blind: int, empty: int, total: int) -> str:
@@ -389,7 +434,8 @@ def sor_cache_file(recording: Recording, sor: SorParams | None) -> Path | None:
     from rmfcli.dataset import cache_dir
 
     src = Path(recording.source).resolve()
-    target = src / "metadata.yaml" if src.is_dir() else src
+    # A ROS 2 bag folder changes with its metadata.yaml; a folder of frames with its listing.
+    target = src / "metadata.yaml" if (src / "metadata.yaml").is_file() else src
     st = target.stat()
     key = json.dumps(
         [str(src), st.st_size, st.st_mtime_ns, recording.cloud_topic, sor.to_dict()],
@@ -725,6 +771,11 @@ def run_replay(
     try:
         recorder.log_waypoints(waypoints)
         recorder.log_reference_path(reference)
+        if recording.trajectories:
+            # The trajectory the replay flies on (estimated) beside the recording's own.
+            recorder.log_trajectory("sensor_poses_used", recording.sensor_positions)
+            for name, positions in recording.trajectories:
+                recorder.log_trajectory(name, positions)
         t0 = time.perf_counter()
         result = fly_episode(env, controller, recorder=recorder, reference_path=reference)
         wall = time.perf_counter() - t0

@@ -39,4 +39,9 @@ else
 fi
 say "torch $torch_version (CPU build) from ${index:-the sources pip is configured with}"
 "$BIN/pip" install --quiet ${index:+--index-url "$index"} "torch==$torch_version"
-"$BIN/pip" install --quiet -c constraints.txt -e '.[dev]'
+"$BIN/pip" install --quiet -c constraints.txt -e '.[dev,sources]'
+# ouster-sdk (Ouster pcap captures) without its declared dependencies: 1.0.1 pins
+# rosbags==0.9.23, click<8.1.8, flask==3.0 and psutil<6, which would downgrade what rmfcli
+# needs (rosbags 0.11, click 8.5). Reading a pcap uses only numpy and its own extension
+# (tests/test_sources_real.py); the versions tested together are in constraints.txt.
+"$BIN/pip" install --quiet --no-deps "ouster-sdk==$(sed -n 's/^ouster-sdk==//p' constraints.txt)"

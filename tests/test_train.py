@@ -235,3 +235,29 @@ def test_resume_after_a_kill_continues_the_step_count(tmp_path: Path) -> None:
     assert f"resuming {out} at step {killed_at}" in result.output
     assert json.loads((out / "stage-1" / "eval.json").read_text())["global_step"] == 1200
     assert load_policy(out / "policy.pt").metadata["steps"] == 1200
+
+
+def test_stage_5_learns_behind_the_safety_filter_and_its_policy_flies_behind_it(
+    tmp_path: Path,
+) -> None:
+    """The default stage 5 trains behind the filter; the policy file says so, and evaluate
+    then flies it behind the same filter (auto), or bare on request."""
+    from rmfcli.evaluate import controller_spec
+    from rmfcli.rl.config import DEFAULT_CONFINED
+    from rmfcli.safety import FilteredController
+
+    cfg = tiny("oa", (1, 5), eval_episodes=0)
+    cfg = replace(cfg, confined=replace(DEFAULT_CONFINED, safety_filter={"stop_distance_m": 0.45}))
+    cfg = replace(cfg, steps_per_stage={1: 150, 5: 150}, steps=None)
+    cfg = replace(cfg, expert=replace(cfg.expert, demo_steps=100))
+    train(cfg, tmp_path, log=lambda _: None, show_progress=False)
+    assert load_policy(tmp_path / "stage-1" / "policy.pt").metadata["safety_filter"] is None
+    path = tmp_path / "stage-5" / "policy.pt"
+    assert load_policy(path).metadata["safety_filter"] == {"stop_distance_m": 0.45}
+    spec = controller_spec(path, None)
+    controller = spec.make()
+    assert isinstance(controller, FilteredController)
+    assert controller.safety.params.stop_distance_m == 0.45
+    assert not isinstance(
+        controller_spec(path, None, safety_filter="off").make(), FilteredController
+    )

@@ -21,15 +21,33 @@ def normalize_msgtype(name: str) -> str:
     return name
 
 
+# velodyne_msgs (ros-drivers/velodyne, the same text in ROS 1 and ROS 2): rosbags' stores lack
+# it, and ROS 2 bags recorded before Iron carry no definitions, so a raw-packet bag would be
+# unreadable without these. Each packet is one 1206-byte UDP payload and its receive stamp.
+VELODYNE_MSGS = {
+    "velodyne_msgs/msg/VelodynePacket": "builtin_interfaces/Time stamp\nuint8[1206] data\n",
+    "velodyne_msgs/msg/VelodyneScan": (
+        "std_msgs/Header header\nvelodyne_msgs/VelodynePacket[] packets\n"
+    ),
+}
+
+
+def _ros1_text(text: str) -> str:
+    """A ROS 2 .msg text in ROS 1 spelling (``time``, ``Header``)."""
+    return text.replace("builtin_interfaces/Time", "time").replace("std_msgs/Header", "Header")
+
+
 class TypeSystem:
     """A rosbags typestore filled from the definitions a bag carries (or a default store)."""
 
     def __init__(self, ros1: bool) -> None:
-        from rosbags.typesys import Stores, get_typestore
+        from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
         self.ros1 = ros1
         self._store = get_typestore(Stores.EMPTY)
         self._default = get_typestore(Stores.ROS1_NOETIC if ros1 else Stores.LATEST)
+        for name, text in VELODYNE_MSGS.items():
+            self._default.register(get_types_from_msg(_ros1_text(text) if ros1 else text, name))
         self._known: set[str] = set()
 
     def add_msg(self, msgtype: str, text: str) -> None:
@@ -371,8 +389,8 @@ _ROS1_STORE: Any = None
 
 
 def ros1_types() -> Any:
-    """The ROS 1 Noetic typestore plus tf2_msgs/TFMessage (which rosbags' Noetic store lacks),
-    for building messages (rosbags message classes)."""
+    """The ROS 1 Noetic typestore plus tf2_msgs/TFMessage and velodyne_msgs (which rosbags'
+    Noetic store lacks), for building messages (rosbags message classes)."""
     global _ROS1_STORE
     if _ROS1_STORE is None:
         from rosbags.typesys import Stores, get_types_from_msg, get_typestore
@@ -383,5 +401,7 @@ def ros1_types() -> Any:
                 "geometry_msgs/TransformStamped[] transforms", "tf2_msgs/msg/TFMessage"
             )
         )
+        for name, text in VELODYNE_MSGS.items():
+            store.register(get_types_from_msg(_ros1_text(text), name))
         _ROS1_STORE = store
     return _ROS1_STORE

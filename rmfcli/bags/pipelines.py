@@ -1,6 +1,7 @@
 """The pipelines behind ``rmfcli inspect``, ``filter`` and ``features``: one function each.
 
-They take an open ``Bag`` and explicit settings, write their outputs atomically (a temporary
+They take an open ``Source`` (a ``Bag``, an Ouster capture, a folder of frames:
+``rmfcli.sources``) and explicit settings, write their outputs atomically (a temporary
 sibling renamed when complete) and return a summary dict; the CLI only parses and prints.
 """
 
@@ -18,7 +19,14 @@ import numpy as np
 
 from rmfcli.bags.reader import INFO_TOPIC, Bag
 from rmfcli.bags.recording import FilterRecorder, NullFilterRecorder
-from rmfcli.bags.records import PATH_TYPES, POINTCLOUD2, POSE_TYPES, TFMESSAGE
+from rmfcli.bags.records import (
+    PATH_TYPES,
+    POINTCLOUD2,
+    POSE_TYPES,
+    TFMESSAGE,
+    VELODYNE_SCAN,
+    SensorPoses,
+)
 from rmfcli.bags.writer import BagCopy, check_output_name
 from rmfcli.errors import BagError
 from rmfcli.features import FeatureParams, pointcloud_features
@@ -26,6 +34,7 @@ from rmfcli.filtering import SorParams, resolve_backend, statistical_outlier_rem
 from rmfcli.geometry import transform_points
 from rmfcli.outputs import atomic_path, check_distinct
 from rmfcli.pointcloud2 import DATATYPES, decode, select_records
+from rmfcli.sources.base import Source
 
 Progress = Callable[[int, int], None]
 
@@ -92,6 +101,8 @@ def inspect_bag(bag: Bag) -> dict[str, Any]:
                 entry["error"] = str(err)
             break
         clouds.append(entry)
+    for name in bag.topics_of_type(VELODYNE_SCAN):
+        clouds.append(_inspect_packets(bag, name))
     out["clouds"] = clouds
     tree = bag.tf_tree()
     pose_topics = bag.topics_of_type(*POSE_TYPES)
@@ -125,11 +136,169 @@ def inspect_bag(bag: Bag) -> dict[str, Any]:
     return out
 
 
+def _inspect_packets(bag: Bag, name: str) -> dict[str, Any]:
+    """A raw Velodyne packet topic: the model and return mode, the first scan decoded."""
+    from rmfcli.bags._velodyne import describe_model, packet_model
+
+    entry: dict[str, Any] = {"topic": name, "messages": bag.topics[name].count, "packets": True}
+    for raw in bag.raw_messages([name]):
+        msg = bag.deserialize(raw)
+        entry.update(frame_id=str(msg.header.frame_id), packets_per_scan=len(msg.packets))
+        if len(msg.packets):
+            entry.update(describe_model(*packet_model(msg.packets[0].data)))
+        try:
+            cloud, _ = bag.decode_cloud(raw, keep_fields=False)
+            entry.update(first_valid_points=len(cloud.points), first_points=len(cloud.points))
+        except BagError as err:
+            entry["error"] = str(err)
+        break
+    return entry
+
+
+def inspect_source(src: Source, poses_mode: str = "recorded") -> dict[str, Any]:
+    """What any recording holds (``inspect_bag`` for a bag, the source's own ``describe``
+    otherwise, in the same shape), and which poses ``--poses poses_mode`` would use.
+
+    Returns:
+        ``inspect_bag``'s keys; a non-bag source adds ``sensor`` (its ``describe()``), and
+        ``poses["use"]`` says what the commands would use.
+    """
+    from rmfcli.odometry import describe_choice
+
+    if isinstance(src, Bag):
+        out = inspect_bag(src)
+        frame = out["clouds"][0].get("frame_id") if out["clouds"] else None
+    else:
+        desc: dict[str, Any] = src.describe()  # type: ignore[attr-defined]
+        start, end = desc["span_ns"]
+        topic = src.cloud_topic()
+        first = next(iter(src.clouds(topic, keep_fields=False)))
+        frame = first.frame_id
+        out = {
+            "format": src.format,
+            "file": str(src.path),
+            "synthetic": False,
+            "note": None,
+            "start_ns": start,
+            "end_ns": end,
+            "duration_s": round((end - start) / 1e9, 6) if end > start else 0.0,
+            "topics": [{"name": topic, "type": src.format, "count": src.cloud_count(topic)}],
+            "clouds": [
+                {
+                    "topic": topic,
+                    "messages": src.cloud_count(topic),
+                    "frame_id": frame,
+                    "fields": [],
+                    "first_valid_points": desc.get("first_valid_points"),
+                }
+            ],
+            "sensor": desc,
+            "path": {"found": False, "topics": []},
+        }
+        recorded = src.sensor_poses(frame, [], None)
+        out["poses"] = {
+            "tf_topics": [],
+            "tf": [],
+            "pose_topics": [],
+            "found": not recorded.source.startswith("none"),
+            "source": recorded.source,
+            "body_frame": recorded.body_frame,
+            "world_frame": recorded.world_frame,
+        }
+    if frame is not None and "error" not in out["poses"]:
+        recorded = src.sensor_poses(frame, [], None)
+        out["poses"]["use"] = describe_choice(poses_mode, recorded)
+    return out
+
+
+def resolve_poses(
+    src: Source,
+    mode: str,
+    frame: str,
+    stamps_ns: Any,
+    pose_topic: str | None,
+    odometry: Any = None,
+) -> SensorPoses:
+    """The poses a command uses at ``stamps_ns``: the recording's, or ``odometry``'s estimate
+    (an ``rmfcli.odometry.LidarOdometry`` fed with these scans) where ``mode`` asks for it."""
+    from rmfcli.odometry import estimated_poses, needs_estimate
+
+    recorded = src.sensor_poses(frame, [], pose_topic)
+    if needs_estimate(mode, recorded):
+        if odometry is None:
+            raise BagError("internal: lidar odometry asked for but not run")
+        return estimated_poses(odometry, stamps_ns, recorded.body_frame, recorded.T_body_sensor)
+    return src.sensor_poses(frame, stamps_ns, pose_topic)
+
+
+def wants_odometry(src: Source, mode: str, frame: str, pose_topic: str | None) -> Any:
+    """A fresh ``LidarOdometry`` when ``--poses mode`` needs one on this recording, else None."""
+    from rmfcli.odometry import LidarOdometry, needs_estimate
+
+    if needs_estimate(mode, src.sensor_poses(frame, [], pose_topic)):
+        return LidarOdometry()
+    return None
+
+
+def write_poses(
+    src: Source,
+    out: Path,
+    mode: str = "auto",
+    *,
+    cloud_topic: str | None = None,
+    pose_topic: str | None = None,
+    progress: Progress = _no_progress,
+) -> dict[str, Any]:
+    """Write the sensor's pose at every scan, ``T_world_sensor``, as the poses ``mode``
+    resolves to: KITTI (``.txt``, 12 numbers a line) or TUM (``.tum``, stamp in seconds).
+    Scans without a pose are left out (and counted).
+
+    Returns:
+        ``{"output", "format", "source", "world_frame", "poses", "scans"}``.
+    """
+    from rmfcli.geometry import make_transform
+    from rmfcli.sources.poses_file import format_poses
+
+    format_poses(out, [], np.empty((0, 4, 4)))  # refuses a wrong suffix before any work
+    check_distinct({"input": src.path}, {"--write-poses": out})
+    topic = src.cloud_topic(cloud_topic)
+    total = src.cloud_count(topic)
+    stamps: list[int] = []
+    odo = None
+    frame = ""
+    for cloud in src.clouds(topic, keep_fields=False):
+        if not stamps:
+            frame = cloud.frame_id
+            odo = wants_odometry(src, mode, frame, pose_topic)
+        if odo is not None:
+            odo.add(cloud.points)
+        stamps.append(cloud.stamp_ns)
+        progress(len(stamps), total)
+    if not stamps:
+        raise BagError(f"{src.path}: topic {topic} has no messages")
+    poses = resolve_poses(src, mode, frame, stamps, pose_topic, odo)
+    if not poses.valid.any():
+        raise BagError(f"{src.path}: no poses to write ({poses.source}); try --poses auto")
+    ok = poses.valid
+    T = make_transform(poses.quaternions[ok], poses.positions[ok]) @ poses.T_body_sensor
+    text = format_poses(out, np.asarray(stamps)[ok], T)
+    with atomic_path(out) as tmp:
+        tmp.write_text(text, encoding="utf-8")
+    return {
+        "output": str(out),
+        "format": "kitti" if out.suffix == ".txt" else "tum",
+        "source": poses.source,
+        "world_frame": poses.world_frame,
+        "poses": int(ok.sum()),
+        "scans": len(stamps),
+    }
+
+
 # -- filter ------------------------------------------------------------------------------------
 
 
 def filter_bag(
-    bag: Bag,
+    bag: Source,
     params: SorParams,
     out: Path,
     *,
@@ -149,10 +318,17 @@ def filter_bag(
     """
     check_distinct({"input": bag.path}, {"output": out, "recording": record})
     topic = bag.cloud_topic(cloud_topic)
+    npz = out.suffix == ".npz"
+    if not isinstance(bag, Bag) or bag.is_packet_topic(topic):
+        if not npz:
+            raise BagError(
+                f"-o {out}: the clouds of {bag.path} ({topic}) were decoded, not stored as "
+                "PointCloud2, so the filtered clouds go to an .npz file"
+            )
+        return _filter_to_npz(bag, topic, params, out, record, progress)
     check_output_name(bag, out)
     total = bag.topics[topic].count
     scans: list[dict[str, Any]] = []
-    npz = out.suffix == ".npz"
     arrays: dict[str, list[Any]] = {"stamps": [], "kept": [], "removed": []}
     frame = ""
     with contextlib.ExitStack() as stack:
@@ -224,6 +400,66 @@ def filter_bag(
     }
 
 
+def _filter_to_npz(
+    src: Source,
+    topic: str,
+    params: SorParams,
+    out: Path,
+    record: Path | None,
+    progress: Progress,
+) -> dict[str, Any]:
+    """``filter_bag`` for clouds that were never PointCloud2 messages: .npz output only."""
+    total = src.cloud_count(topic)
+    scans: list[dict[str, Any]] = []
+    arrays: dict[str, list[Any]] = {"stamps": [], "kept": [], "removed": []}
+    frame = ""
+    with contextlib.ExitStack() as stack:
+        tmp_out = stack.enter_context(atomic_path(out))
+        recorder: FilterRecorder | NullFilterRecorder = NullFilterRecorder()
+        if record is not None:
+            recorder = FilterRecorder(
+                stack.enter_context(atomic_path(record)),
+                f"SOR k={params.k} n={params.std_ratio} ({params.semantics}) of {src.path}",
+            )
+        for cloud in src.clouds(topic, keep_fields=False):
+            frame = cloud.frame_id
+            t0 = time.perf_counter()
+            res = statistical_outlier_removal(cloud.points, params)
+            ms = (time.perf_counter() - t0) * 1e3
+            scans.append(
+                {
+                    "stamp_ns": cloud.stamp_ns,
+                    "points_in": res.valid,
+                    "points_kept": res.kept,
+                    "ms": round(ms, 3),
+                    "filtered": res.filtered,
+                }
+            )
+            kept_pts, removed_pts = cloud.points[res.keep], cloud.points[~res.keep]
+            recorder.log_scan(cloud.stamp_ns, cloud.frame_id, kept_pts, removed_pts)
+            arrays["stamps"].append(cloud.stamp_ns)
+            arrays["kept"].append(kept_pts)
+            arrays["removed"].append(removed_pts)
+            progress(len(scans), total)
+        _save_filtered_npz(tmp_out, arrays, frame, params)
+        recorder.close()
+    pin = sum(s["points_in"] for s in scans)
+    pkept = sum(s["points_kept"] for s in scans)
+    return {
+        "input": str(src.path),
+        "output": str(out),
+        "format": "npz",
+        "cloud_topic": topic,
+        "sor": params.to_dict(),
+        "backend": resolve_backend(params),
+        "points_in": pin,
+        "points_kept": pkept,
+        "kept_fraction": round(pkept / pin, 6) if pin else 0.0,
+        "ms_per_scan": round(float(np.mean([s["ms"] for s in scans])), 3) if scans else 0.0,
+        "scans": scans,
+    }
+
+
 def _save_filtered_npz(
     path: Path, arrays: dict[str, list[Any]], frame: str, params: SorParams
 ) -> None:
@@ -254,13 +490,14 @@ def features_sidecar(out: Path) -> Path | None:
 
 
 def bag_features(
-    bag: Bag,
+    bag: Source,
     params: FeatureParams,
     sor: SorParams | None,
     out: Path,
     *,
     cloud_topic: str | None = None,
     pose_topic: str | None = None,
+    poses_mode: str = "recorded",
     progress: Progress = _no_progress,
 ) -> dict[str, Any]:
     """The body-frame feature stream (SPEC §3) of every cloud, to ``out`` (.csv or .npz).
@@ -282,15 +519,19 @@ def bag_features(
     sidecar = features_sidecar(out)
     check_distinct({"input": bag.path}, {"output": out, "its metadata": sidecar})
     topic = bag.cloud_topic(cloud_topic)
-    total = bag.topics[topic].count
+    total = bag.cloud_count(topic)
     stamps: list[int] = []
     rows: list[np.ndarray] = []
     mount = None
+    odo = None
     frame = ""
     for cloud in bag.clouds(topic, keep_fields=False):
         if mount is None:
             frame = cloud.frame_id
             mount = bag.sensor_poses(frame, [], pose_topic)
+            odo = wants_odometry(bag, poses_mode, frame, pose_topic)
+        if odo is not None:
+            odo.add(cloud.points)  # raw points: the odometry has its own outlier handling
         pts = cloud.points
         if sor is not None:
             pts = pts[statistical_outlier_removal(pts, sor).keep]
@@ -300,7 +541,7 @@ def bag_features(
         progress(len(stamps), total)
     if mount is None:
         raise BagError(f"{bag.path}: topic {topic} has no messages")
-    poses = bag.sensor_poses(frame, stamps, pose_topic)
+    poses = resolve_poses(bag, poses_mode, frame, stamps, pose_topic, odo)
     why = (
         f"robot base frame {poses.body_frame!r} (tf gives the sensor's mounting)"
         if poses.body_frame != frame
@@ -375,4 +616,13 @@ def _write_features_csv(
             f.write(f"{int(stamps[i])},{d},{p}\n")
 
 
-__all__ = ["INFO_TOPIC", "bag_features", "features_sidecar", "filter_bag", "inspect_bag"]
+__all__ = [
+    "INFO_TOPIC",
+    "bag_features",
+    "features_sidecar",
+    "filter_bag",
+    "inspect_bag",
+    "inspect_source",
+    "resolve_poses",
+    "write_poses",
+]

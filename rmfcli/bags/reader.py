@@ -17,12 +17,13 @@ from typing import Any, Protocol
 import numpy as np
 
 from rmfcli.bags.records import (
+    CLOUD_TYPES,
     PATH_TYPES,
-    POINTCLOUD2,
     POSE_ARRAY,
     POSE_TYPES,
     STRING,
     TFMESSAGE,
+    VELODYNE_SCAN,
     Cloud,
     PlannerPath,
     PoseTrack,
@@ -142,6 +143,7 @@ class Bag:
         self.encoding: str = self._backend.encoding
         self.topics: dict[str, TopicInfo] = {t.name: t for t in self._backend.topics()}
         self._tf: TfTree | None = None
+        self._velodyne: Any = None
 
     # -- context manager -----------------------------------------------------------------------
     def __enter__(self) -> Bag:
@@ -204,18 +206,28 @@ class Bag:
             return candidates[0]
         if not candidates:
             if required:
+                nor = f" (nor {', '.join(msgtypes[1:])})" if len(msgtypes) > 1 else ""
                 raise BagError(
-                    f"{self.path}: no {kinds} topic; topics in the bag: "
+                    f"{self.path}: no {msgtypes[0]} topic{nor}; topics in the bag: "
                     f"{', '.join(sorted(self.topics)) or 'none'}"
                 )
             return None
         raise BagError(f"{self.path}: several {what} topics ({listing}); choose one with {option}")
 
     def cloud_topic(self, override: str | None = None) -> str:
-        """The PointCloud2 topic (``--cloud-topic`` overrides)."""
-        topic = self._choose(override, (POINTCLOUD2,), "PointCloud2", "--cloud-topic", True)
+        """The cloud topic: PointCloud2 or raw VelodyneScan packets (``--cloud-topic``
+        overrides)."""
+        topic = self._choose(override, CLOUD_TYPES, "PointCloud2", "--cloud-topic", True)
         assert topic is not None
         return topic
+
+    def cloud_count(self, topic: str) -> int:
+        """Clouds on ``topic``, from the index."""
+        return self.topics[topic].count
+
+    def is_packet_topic(self, topic: str) -> bool:
+        """True for a topic of raw Velodyne packets (its clouds are decoded, not stored)."""
+        return self.topics[topic].msgtype == VELODYNE_SCAN
 
     def path_topic(self, override: str | None = None) -> str | None:
         """The planner path topic (nav_msgs/Path or geometry_msgs/PoseArray), or None."""
@@ -231,8 +243,10 @@ class Bag:
 
     # -- clouds --------------------------------------------------------------------------------
     def decode_cloud(self, raw: RawMessage, *, keep_fields: bool = True) -> tuple[Cloud, Any]:
-        """A cloud record and the message object it came from."""
+        """A cloud record and the message object it came from (PointCloud2 or VelodyneScan)."""
         msg = self.deserialize(raw)
+        if raw.msgtype == VELODYNE_SCAN:
+            return self._decode_packets(raw, msg, keep_fields), msg
         layout = cloud_layout(msg)
         try:
             dec = decode(layout, msg.data, keep_fields=keep_fields)
@@ -249,8 +263,27 @@ class Bag:
         )
         return cloud, msg
 
+    def velodyne_decoder(self) -> Any:
+        """The packet decoder of this bag (velodyne-decoder, imported on first use)."""
+        if self._velodyne is None:
+            from rmfcli.bags._velodyne import VelodyneDecoder
+
+            self._velodyne = VelodyneDecoder(str(self.path))
+        return self._velodyne
+
+    def _decode_packets(self, raw: RawMessage, msg: Any, keep_fields: bool) -> Cloud:
+        points, fields, _ = self.velodyne_decoder().decode(msg)
+        return decoded_cloud(
+            _stamp_ns(msg.header.stamp),
+            raw.log_ns,
+            str(msg.header.frame_id).lstrip("/"),
+            points,
+            fields if keep_fields else {},
+        )
+
     def clouds(self, topic: str | None = None, *, keep_fields: bool = True) -> Iterator[Cloud]:
-        """The clouds of the PointCloud2 topic, in receive order."""
+        """The clouds of the cloud topic (PointCloud2, or VelodyneScan decoded), in receive
+        order."""
         name = self.cloud_topic(topic)
         for raw in self.raw_messages([name]):
             yield self.decode_cloud(raw, keep_fields=keep_fields)[0]
@@ -420,6 +453,25 @@ class Bag:
         return out
 
 
+def decoded_cloud(
+    stamp_ns: int,
+    log_ns: int,
+    frame_id: str,
+    points: Any,
+    fields: dict[str, Any] | None = None,
+) -> Cloud:
+    """A ``Cloud`` record for points that were never a PointCloud2 (decoded packets, pcap
+    frames, files): its layout describes x, y, z float32 records, one a point."""
+    pts = np.ascontiguousarray(np.asarray(points, dtype=np.float32).reshape(-1, 3))
+    n = len(pts)
+    layout = CloudLayout(
+        (PointField("x", 0, 7), PointField("y", 4, 7), PointField("z", 8, 7)), 1, n, 12, 12 * n
+    )
+    return Cloud(
+        stamp_ns, log_ns, frame_id, pts, fields or {}, layout, np.arange(n, dtype=np.int64)
+    )
+
+
 def open_bag(path: str | Path) -> Bag:
     """Open a recorded flight of any supported format (see module docstring)."""
     return Bag(path)
@@ -442,4 +494,4 @@ def stitch_paths(paths: list[PlannerPath]) -> np.ndarray:
     return np.concatenate(pieces) if pieces else np.empty((0, 3))
 
 
-__all__ = ["Bag", "detect_format", "make_transform", "open_bag", "stitch_paths"]
+__all__ = ["Bag", "decoded_cloud", "detect_format", "make_transform", "open_bag", "stitch_paths"]

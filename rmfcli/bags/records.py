@@ -18,6 +18,10 @@ POSE_COV_STAMPED = "geometry_msgs/msg/PoseWithCovarianceStamped"
 PATH = "nav_msgs/msg/Path"
 POSE_ARRAY = "geometry_msgs/msg/PoseArray"
 STRING = "std_msgs/msg/String"
+VELODYNE_SCAN = "velodyne_msgs/msg/VelodyneScan"
+
+# Topics whose messages are clouds: decoded point clouds, and raw Velodyne packets decoded here.
+CLOUD_TYPES = (POINTCLOUD2, VELODYNE_SCAN)
 
 POSE_TYPES = (ODOMETRY, POSE_STAMPED, POSE_COV_STAMPED)
 PATH_TYPES = (PATH, POSE_ARRAY)

@@ -12,10 +12,13 @@ import click
 
 from rmfcli.cli import cli, output_file, user_errors
 from rmfcli.commands import options as opt
+from rmfcli.commands.source_options import poses_option, reader_options, source_options
 
 BAG_ARG = click.argument("bag", required=False, type=click.Path(path_type=Path))
 CLOUD_TOPIC = click.option(
-    "--cloud-topic", default=None, help="PointCloud2 topic (default: the only one)."
+    "--cloud-topic",
+    default=None,
+    help="PointCloud2 or VelodyneScan topic (default: the only one).",
 )
 SOR_K = click.option(
     "--sor-k", type=opt.SOR_K, default=40, show_default=True, help="SOR neighbours k."
@@ -84,17 +87,52 @@ def _progress(label: str) -> Iterator[Any]:
 @cli.command("inspect")
 @click.argument("bag", type=click.Path(path_type=Path))
 @click.option("--json", "as_json", is_flag=True, help="Print JSON instead of a table.")
+@poses_option
+@click.option(
+    "--write-poses",
+    type=click.Path(path_type=Path),
+    default=None,
+    callback=output_file(".txt", ".tum"),
+    help="Write the sensor's pose at every scan (the poses --poses picks; KISS-ICP's where "
+    "it estimates them): KITTI for .txt, TUM for .tum.",
+)
+@CLOUD_TOPIC
+@click.option("--pose-topic", default=None, help="Odometry/PoseStamped/TFMessage topic.")
+@reader_options
 @user_errors
-def inspect_cmd(bag: Path, as_json: bool) -> None:
-    """Show what a recorded flight holds: format, time span, topics, clouds, poses, path.
+def inspect_cmd(
+    bag: Path,
+    as_json: bool,
+    poses_mode: str,
+    write_poses: Path | None,
+    cloud_topic: str | None,
+    pose_topic: str | None,
+    meta: Path | None,
+    rate_hz: float | None,
+    poses_file: Path | None,
+) -> None:
+    """Show what a recording holds: format, time span, topics, clouds, poses, path.
 
-    Reads the bag's index and a few small messages; it does not decode every cloud.
+    BAG is a ROS 1 / ROS 2 bag or MCAP (PointCloud2 or raw Velodyne packets), an Ouster .pcap
+    (metadata JSON beside it or --meta) or a folder of .pcd/.ply/.bin frames. Reads the index
+    and a few small messages; it decodes every cloud only for --write-poses.
     """
-    from rmfcli.bags import open_bag
-    from rmfcli.bags.pipelines import inspect_bag
+    from rmfcli.bags.pipelines import inspect_source
+    from rmfcli.bags.pipelines import write_poses as write_poses_file
+    from rmfcli.sources import open_source
 
-    with open_bag(bag) as b:
-        info = inspect_bag(b)
+    with open_source(bag, source_options(meta, rate_hz, poses_file)) as src:
+        info = inspect_source(src, poses_mode)
+        if write_poses is not None:
+            with _progress("poses") as update:
+                info["written"] = write_poses_file(
+                    src,
+                    write_poses,
+                    poses_mode,
+                    cloud_topic=cloud_topic,
+                    pose_topic=pose_topic,
+                    progress=update,
+                )
     if as_json:
         click.echo(json.dumps(info, indent=2))
         return
@@ -118,7 +156,35 @@ def _print_inspect(info: dict[str, Any]) -> None:
     for t in info["topics"]:
         table.add_row(t["name"], t["type"], str(t["count"]))
     con.print(table)
+    sensor = info.get("sensor")
+    if sensor is not None and "mode" in sensor:
+        con.print(
+            f"sensor: {sensor['sensor']} (serial {sensor['serial']}, firmware "
+            f"{sensor['firmware']}), mode {sensor['mode']}, profile {sensor['profile']}, "
+            f"{sensor['beams']} beams; {sensor['frames']} frames "
+            f"({sensor['complete_frames']} complete); metadata {sensor['metadata']}"
+        )
+    elif sensor is not None:
+        con.print(
+            f"frames: {sensor['frames']} .{sensor['kind']} files ({sensor['first_file']} … "
+            f"{sensor['last_file']}), stamps from {sensor['stamps']}"
+        )
     for c in info["clouds"]:
+        if c.get("packets"):
+            con.print(
+                f"cloud {c['topic']} (frame {c.get('frame_id', '?')}): raw Velodyne packets of "
+                f"a {c.get('model', '?')}, {c.get('return_mode', '?')} return, "
+                f"{c.get('packets_per_scan', '?')} packets a scan, first scan "
+                f"{c.get('first_valid_points', '?')} points"
+                + (f" ({c['error']})" if "error" in c else "")
+            )
+            continue
+        if "fields" in c and not c["fields"] and "sensor" in info:
+            con.print(
+                f"cloud {c['topic']} (frame {c['frame_id']}): {c['messages']} clouds, first "
+                f"{c['first_valid_points']} valid points"
+            )
+            continue
         fields = " ".join(f"{f['name']}:{f['type']}@{f['offset']}" for f in c.get("fields", []))
         con.print(
             f"cloud {c['topic']} (frame {c.get('frame_id', '?')}): "
@@ -133,6 +199,8 @@ def _print_inspect(info: dict[str, Any]) -> None:
         why = f" ({p['error']})" if "error" in p else ""
         body = f"; body frame {p['body_frame']}" if p.get("body_frame") else ""
         con.print(f"poses: none found{why}{body}")
+    if "use" in p:
+        con.print(f"poses used (--poses): {p['use']}")
     for line in p["tf"]:
         con.print(f"  tf {line}")
     path = info["path"]
@@ -140,6 +208,12 @@ def _print_inspect(info: dict[str, Any]) -> None:
         "path: "
         + (", ".join(f"{t['name']} ({t['type']}, {t['count']})" for t in path["topics"]) or "none")
     )
+    if "written" in info:
+        w = info["written"]
+        con.print(
+            f"wrote {w['poses']} of {w['scans']} poses ({w['format']}, {w['source']}) → "
+            f"{w['output']}"
+        )
 
 
 @cli.command("filter")
@@ -171,6 +245,7 @@ def _print_inspect(info: dict[str, Any]) -> None:
     help="Write the summary as JSON.",
 )
 @CLOUD_TOPIC
+@reader_options
 @user_errors
 def filter_cmd(
     bag: Path | None,
@@ -181,25 +256,33 @@ def filter_cmd(
     record: Path | None,
     json_out: Path | None,
     cloud_topic: str | None,
+    meta: Path | None,
+    rate_hz: float | None,
+    poses_file: Path | None,
 ) -> None:
     """Statistical outlier removal on every cloud of BAG (default: the bundled mine dataset).
 
     Writes a bag of the same format with the filtered clouds and every other topic copied
     unchanged (or an .npz), and prints scans, points in, points kept and ms per scan.
     """
-    from rmfcli.bags import open_bag
     from rmfcli.bags.pipelines import filter_bag
     from rmfcli.filtering import SorParams
     from rmfcli.outputs import check_distinct, write_json
+    from rmfcli.sources import open_source, source_kind
 
     params = SorParams(k=sor_k, std_ratio=sor_n, semantics=sor_semantics)
     name = _bag_name(bag)
     if output is None:
         stem = name.name[: -len(name.suffix)] if name.suffix else name.name
-        output = Path(f"{stem}_sor{name.suffix}")
+        # Clouds that were never PointCloud2 (pcap, frame files) can only go to .npz.
+        suffix = name.suffix if source_kind(name) == "bag" else ".npz"
+        output = Path(f"{stem}_sor{suffix}")
     check_distinct({"BAG": name}, {"-o": output, "--record": record, "--json": json_out})
     path = _bag_path(bag)
-    with open_bag(path) as b, _progress("filter") as update:
+    with (
+        open_source(path, source_options(meta, rate_hz, poses_file)) as b,
+        _progress("filter") as update,
+    ):
         summary = filter_bag(
             b, params, output, cloud_topic=cloud_topic, record=record, progress=update
         )
@@ -246,6 +329,8 @@ def filter_cmd(
 @click.option(
     "--pose-topic", default=None, help="Odometry/PoseStamped/TFMessage topic for the poses."
 )
+@poses_option
+@reader_options
 @user_errors
 def features_cmd(
     bag: Path | None,
@@ -260,6 +345,10 @@ def features_cmd(
     output: Path,
     cloud_topic: str | None,
     pose_topic: str | None,
+    poses_mode: str,
+    meta: Path | None,
+    rate_hz: float | None,
+    poses_file: Path | None,
 ) -> None:
     """The recorded clouds as the body-frame feature stream a policy sees (SPEC §3).
 
@@ -267,11 +356,11 @@ def features_cmd(
     the bag has one. A .csv is a plain CSV with its metadata (frames, settings) in OUT.csv.json;
     an .npz holds both.
     """
-    from rmfcli.bags import open_bag
     from rmfcli.bags.pipelines import bag_features, features_sidecar
     from rmfcli.features import FeatureParams
     from rmfcli.filtering import SorParams
     from rmfcli.outputs import check_distinct
+    from rmfcli.sources import open_source
 
     params = FeatureParams(sectors, stacks, elevation[0], elevation[1], max_range)
     sor = None if no_filter else SorParams(k=sor_k, std_ratio=sor_n, semantics=sor_semantics)
@@ -279,13 +368,23 @@ def features_cmd(
         {"BAG": _bag_name(bag)}, {"-o": output, "-o's metadata": features_sidecar(output)}
     )
     path = _bag_path(bag)
-    with open_bag(path) as b, _progress("features") as update:
+    with (
+        open_source(path, source_options(meta, rate_hz, poses_file)) as b,
+        _progress("features") as update,
+    ):
         summary = bag_features(
-            b, params, sor, output, cloud_topic=cloud_topic, pose_topic=pose_topic, progress=update
+            b,
+            params,
+            sor,
+            output,
+            cloud_topic=cloud_topic,
+            pose_topic=pose_topic,
+            poses_mode=poses_mode,
+            progress=update,
         )
-    meta = f" (metadata: {summary['metadata']})" if summary["metadata"] else ""
+    sidecar = f" (metadata: {summary['metadata']})" if summary["metadata"] else ""
     click.echo(
-        f"{summary['scans']} scans → {summary['output']}{meta}; "
+        f"{summary['scans']} scans → {summary['output']}{sidecar}; "
         f"body frame: {summary['body_frame_note']}; "
         f"poses: {summary['pose_source']} ({summary['poses_found']} of {summary['scans']})"
     )

@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import contextlib
 import math
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -10,6 +12,7 @@ import click
 
 from rmfcli.cli import cli, output_file, user_errors
 from rmfcli.commands import options as opt
+from rmfcli.commands.source_options import poses_option, reader_options, source_options
 from rmfcli.suites import SUITES
 
 if TYPE_CHECKING:
@@ -47,6 +50,14 @@ JSON_OUT = click.option(
     default=None,
     callback=output_file(),
     help="Write the full report as JSON.",
+)
+SAFETY_FILTER = click.option(
+    "--safety-filter",
+    type=click.Choice(["auto", "on", "off"]),
+    default="auto",
+    show_default=True,
+    help="The LiDAR safety filter (docs/flying.md): auto flies a policy as its file says and a "
+    "baseline without; on puts any controller behind it; off flies without.",
 )
 CLOUD_EVERY = click.option(
     "--cloud-every",
@@ -187,6 +198,22 @@ MAX_WORLD_ROWS = 12
     show_default=True,
     help="Clearance of the collision-free waypoints' legs, metres.",
 )
+@click.option(
+    "--workers",
+    type=opt.WORKERS,
+    default=None,
+    help="Episodes flown at once by worker processes on this machine [default: every core; "
+    "1 flies them one after another in this process]. With --ray: the most at once.",
+)
+@click.option(
+    "--ray",
+    "ray_address",
+    type=opt.RAY_ADDRESS,
+    default=None,
+    help="Fly the episodes as Ray tasks: auto joins the cluster `ray start` runs here, or "
+    "starts a local one; HOST:PORT joins that head node (docs/flying.md).",
+)
+@SAFETY_FILTER
 @user_errors
 def evaluate(
     policy_path: Path | None,
@@ -203,6 +230,9 @@ def evaluate(
     cloud_every: int | None,
     collision_free: bool,
     waypoint_clearance: float,
+    workers: int | None,
+    ray_address: str | None,
+    safety_filter: str,
 ) -> None:
     """Fly the evaluation worlds' waypoints in order and report per world and overall.
 
@@ -215,14 +245,18 @@ def evaluate(
     """
     from rmfcli.evaluate import (
         TASKS,
+        ControllerSource,
         controller_spec,
         record_path_for,
         uses_collision_free_waypoints,
     )
     from rmfcli.evaluate import evaluate as run_evaluation
     from rmfcli.outputs import check_distinct
+    from rmfcli.parallel import check_ray_address
     from rmfcli.sim.world_file import bundled_worlds, load_world
 
+    if ray_address is not None:
+        check_ray_address(ray_address)  # before any work: an unreachable cluster fails fast
     noise = parse_lidar_noise(lidar_noise)
     from rmfcli.suites import suite_worlds
 
@@ -256,7 +290,7 @@ def evaluate(
             ("--json", json_path),
         ],
     )
-    spec = controller_spec(policy_path, controller, tasks=TASKS)
+    spec = controller_spec(policy_path, controller, tasks=TASKS, safety_filter=safety_filter)
     if uses_collision_free_waypoints(spec, collision_free):
         who = "a tracking policy has no LiDAR: it flies" if spec.task == "tracking" else "flying"
         click.echo(
@@ -264,21 +298,36 @@ def evaluate(
             "solid; planning them first)",
             err=True,
         )
-    report = run_evaluation(
-        worlds,
-        spec,
-        episodes=episodes,
-        seed=seed,
-        lidar_noise=noise,
-        spawn_jitter_m=spawn_jitter,
-        record=record_path,
-        plot_dir=plot_dir,
-        cloud_every=cloud_every,
-        progress=lambda w, i, n: click.echo(f"{w}: episode {i + 1}/{n}", err=True),
-        collision_free=collision_free,
-        waypoint_clearance_m=waypoint_clearance,
-        groups=groups,
-    )
+    from rmfcli.parallel import cpu_count
+
+    total = len(worlds) * episodes
+    if ray_address is None:
+        # More processes than episodes would only start and stop.
+        workers = min(workers or cpu_count(), total)
+        where = "in this process" if workers == 1 else f"on {workers} worker processes"
+    else:
+        workers = workers or 0
+        where = f"on the Ray cluster at {ray_address}" + (f", {workers} at once" if workers else "")
+    click.echo(f"flying {total} episode(s) {where}", err=True)
+    with _progress_bar(total) as progress:
+        report = run_evaluation(
+            worlds,
+            spec,
+            episodes=episodes,
+            seed=seed,
+            lidar_noise=noise,
+            spawn_jitter_m=spawn_jitter,
+            record=record_path,
+            plot_dir=plot_dir,
+            cloud_every=cloud_every,
+            progress=progress,
+            collision_free=collision_free,
+            waypoint_clearance_m=waypoint_clearance,
+            groups=groups,
+            workers=workers,
+            ray_address=ray_address,
+            source=ControllerSource.of(policy_path, controller, TASKS, safety_filter),
+        )
     _write_json(json_path, report)
     _print_evaluation(report)
     _warn_errors(report)
@@ -290,8 +339,48 @@ def evaluate(
         click.echo(f"wrote {json_path}")
 
 
+@contextlib.contextmanager
+def _progress_bar(total: int) -> Iterator[Callable[[str, int, int], None]]:
+    """One bar on stderr for every episode of an evaluation, however many workers fly them:
+    the ``progress(world, done, total)`` of ``rmfcli.evaluate.evaluate``. Where stderr is not
+    a terminal (a log file), a line every tenth of the way instead of a redrawn bar."""
+    from rich.console import Console
+    from rich.progress import (
+        BarColumn,
+        MofNCompleteColumn,
+        Progress,
+        TextColumn,
+        TimeElapsedColumn,
+        TimeRemainingColumn,
+    )
+
+    console = Console(stderr=True)
+    if not console.is_terminal:
+        step = max(1, total // 10)
+
+        def lines(world: str, done: int, n: int) -> None:
+            if done and (done % step == 0 or done == n):
+                click.echo(f"{done}/{n} episodes flown (last: {world})", err=True)
+
+        yield lines
+        return
+    bar = Progress(
+        TextColumn("{task.description}"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TimeElapsedColumn(),
+        TimeRemainingColumn(),
+        console=console,
+        transient=True,
+    )
+    task = bar.add_task("episodes", total=total)
+    with bar:
+        yield lambda world, done, n: bar.update(task, completed=done, description=world)
+
+
 def _warn_errors(report: dict[str, Any]) -> None:
-    """One warning on stderr when episodes ended because the controller failed."""
+    """One warning on stderr when episodes ended in an error (the controller failed, or the
+    worker flying them died)."""
     failed = [
         (name, run)
         for name, world in report["worlds"].items()
@@ -301,8 +390,8 @@ def _warn_errors(report: dict[str, Any]) -> None:
     if failed:
         name, run = failed[0]
         click.echo(
-            f"rmfcli: warning: {len(failed)} episode(s) ended because the controller failed "
-            f"(counted as failures); the first, {name} seed {run['seed']}: {run['error']}",
+            f"rmfcli: warning: {len(failed)} episode(s) ended in an error (counted as "
+            f"failures); the first, {name} seed {run['seed']}: {run['error']}",
             err=True,
         )
 
@@ -364,7 +453,9 @@ def _print_evaluation(report: dict[str, Any]) -> None:
 @click.argument("bag", required=False, type=click.Path(path_type=Path))
 @POLICY
 @CONTROLLER
-@click.option("--cloud-topic", default=None, help="PointCloud2 topic (default: the only one).")
+@click.option(
+    "--cloud-topic", default=None, help="PointCloud2 or VelodyneScan topic (default: the only one)."
+)
 @click.option("--pose-topic", default=None, help="Odometry / PoseStamped / TFMessage topic.")
 @click.option("--path-topic", default=None, help="nav_msgs/Path or PoseArray topic.")
 @click.option("--sor-k", type=opt.SOR_K, default=40, show_default=True, help="SOR neighbours k.")
@@ -413,9 +504,12 @@ def _print_evaluation(report: dict[str, Any]) -> None:
 @click.option(
     "--no-cache", is_flag=True, help="Recompute the SOR masks instead of reading the cache."
 )
+@poses_option
+@reader_options
 @RECORD
 @JSON_OUT
 @CLOUD_EVERY
+@SAFETY_FILTER
 @user_errors
 def replay(
     bag: Path | None,
@@ -436,9 +530,14 @@ def replay(
     elevation: tuple[float, float] | None,
     max_range: float | None,
     no_cache: bool,
+    poses_mode: str,
+    meta: Path | None,
+    rate_hz: float | None,
+    poses_file: Path | None,
     record_path: Path | None,
     json_path: Path | None,
     cloud_every: int | None,
+    safety_filter: str,
 ) -> None:
     """Fly the RMF's own dynamics against a recorded flight's LiDAR scans (SPEC §8).
 
@@ -450,7 +549,13 @@ def replay(
 
     policy_path, controller = default_controller(policy_path, controller)
     check_distinct(
-        {"BAG": bag or bundled_bag_path(), "--policy": policy_path, "--waypoints": waypoint_file},
+        {
+            "BAG": bag or bundled_bag_path(),
+            "--policy": policy_path,
+            "--waypoints": waypoint_file,
+            "--meta": meta,
+            "--poses-file": poses_file,
+        },
         {"--record": record_path, "--json": json_path},
     )
     sor = None
@@ -469,7 +574,9 @@ def replay(
         overrides["elevation_min_deg"], overrides["elevation_max_deg"] = elevation
     if max_range is not None:
         overrides["max_range_m"] = max_range
-    spec = controller_spec(policy_path, controller, feature_overrides=overrides)
+    spec = controller_spec(
+        policy_path, controller, feature_overrides=overrides, safety_filter=safety_filter
+    )
     result = replay_to_outputs(
         bag,
         spec.make(),
@@ -485,6 +592,8 @@ def replay(
         json_path=json_path,
         cloud_every=cloud_every,
         use_cache=not no_cache,
+        poses_mode=poses_mode,
+        source_options=source_options(meta, rate_hz, poses_file),
     )
     _print_replay(result)
     if record_path is not None:
@@ -509,6 +618,8 @@ def replay_to_outputs(
     json_path: Path | None = None,
     cloud_every: int | None = None,
     use_cache: bool = True,
+    poses_mode: str = "recorded",
+    source_options: Any = None,
 ) -> dict[str, Any]:
     """Load, replay, write the recording and the JSON: shared by ``replay`` and ``demo``."""
     from rmfcli.replay import (
@@ -532,7 +643,12 @@ def replay_to_outputs(
 
         bag = bundled_bag(progress=lambda msg: click.echo(msg, err=True))
     recording = load_recording(
-        bag, cloud_topic=topics[0], pose_topic=topics[1], path_topic=topics[2]
+        bag,
+        cloud_topic=topics[0],
+        pose_topic=topics[1],
+        path_topic=topics[2],
+        poses_mode=poses_mode,
+        options=source_options,
     )
     for warning in recording.warnings:
         click.echo(f"rmfcli: warning: {warning}", err=True)

@@ -25,6 +25,10 @@ MAX_STEPS = 100_000_000
 MAX_EPOCHS = MAX_STEPS // 2000
 MAX_NUM_ENVS = 64
 MAX_DEMO_STEPS = 10_000_000
+# Worker processes of one machine (evaluate, train --seeds): more than any machine's cores.
+MAX_WORKERS = 1024
+# Seeds of one sweep: rmfcli.sweep.MAX_RUNS, the most runs a sweep takes (a test keeps them equal).
+MAX_SWEEP_RUNS = 256
 # The evaluation worlds span 10–40 m: a start jittered by more than this leaves the world.
 MAX_SPAWN_JITTER_M = 5.0
 # A collision-free leg needs a passage twice this wide; no world has a wider one.
@@ -83,6 +87,61 @@ class PolicyPath(click.ParamType):
 POLICY = PolicyPath()
 
 
+class SeedList(click.ParamType):
+    """``--seeds``: ``0-4`` (a range, both ends in), ``0,3,7``, or both (``0-2,10``) → the
+    seeds in order, each once, each a valid ``--seed``."""
+
+    name = "seeds"
+
+    def get_metavar(self, param: click.Parameter, ctx: click.Context | None = None) -> str:
+        return "A-B|A,B,…"
+
+    def convert(self, value: Any, param: click.Parameter | None, ctx: click.Context | None) -> Any:
+        if isinstance(value, tuple):
+            return value
+        seeds: list[int] = []
+        for part in str(value).split(","):
+            lo, dash, hi = part.strip().partition("-")
+            if not (lo.strip().isdigit() and (not dash or hi.strip().isdigit())):
+                self.fail(f"{value!r}: give seeds as A-B or A,B,… (e.g. 0-4)", param, ctx)
+            a, b = int(lo), int(hi) if dash else int(lo)
+            if b < a or b > SEED_MAX or b - a >= MAX_SWEEP_RUNS:
+                self.fail(
+                    f"{value!r}: {part.strip()} is not a range of at most {MAX_SWEEP_RUNS} "
+                    f"seeds in 0 … {SEED_MAX:,}",
+                    param,
+                    ctx,
+                )
+            seeds += range(a, b + 1)
+        unique = tuple(dict.fromkeys(seeds))
+        if len(unique) > MAX_SWEEP_RUNS:
+            self.fail(f"{value!r}: more than {MAX_SWEEP_RUNS} seeds", param, ctx)
+        return unique
+
+
+class RayAddress(click.ParamType):
+    """``--ray``: ``auto`` or ``HOST:PORT`` (whether a cluster answers there is checked when it
+    is joined, ``rmfcli.parallel.connect_ray``)."""
+
+    name = "address"
+
+    def get_metavar(self, param: click.Parameter, ctx: click.Context | None = None) -> str:
+        return "auto|HOST:PORT"
+
+    def convert(self, value: Any, param: click.Parameter | None, ctx: click.Context | None) -> Any:
+        text = str(value).strip()
+        host, sep, port = text.rpartition(":")
+        if text != "auto" and not (
+            sep and host and port.isdigit() and 0 < int(port) < 65536 and "/" not in text
+        ):
+            self.fail(f"{value!r}: give auto or HOST:PORT, e.g. 10.0.0.5:6379", param, ctx)
+        return text
+
+
+SEEDS = SeedList()
+RAY_ADDRESS = RayAddress()
+
+
 def count(lo: int, hi: int) -> click.IntRange:
     """A whole number in [``lo``, ``hi``]."""
     return click.IntRange(lo, hi)
@@ -95,6 +154,7 @@ STEPS = count(1, MAX_STEPS)
 EPOCHS = count(1, MAX_EPOCHS)
 NUM_ENVS = count(1, MAX_NUM_ENVS)
 DEMO_STEPS = count(0, MAX_DEMO_STEPS)
+WORKERS = count(1, MAX_WORKERS)
 CLOUD_EVERY = count(1, MAX_CLOUD_EVERY)
 SOR_K = count(1, MAX_SOR_K)
 SOR_N = Real(0.0, MAX_SOR_N)
@@ -139,6 +199,7 @@ LIMITS: list[tuple[str, str, click.IntRange | click.FloatRange, str]] = [
     ("--epochs (train)", "2,000 steps", EPOCHS, "as --steps"),
     ("--num-envs (train)", "processes", NUM_ENVS, "one process each"),
     ("--demo-steps (train)", "transitions", DEMO_STEPS, "0: no demonstrations"),
+    ("--workers (evaluate, train --seeds)", "processes", WORKERS, "default: every core"),
     ("--spawn-jitter (evaluate)", "m", SPAWN_JITTER_M, "the worlds span 10–40 m"),
     ("--waypoint-clearance (evaluate)", "m", WAYPOINT_CLEARANCE_M, "no passage is wider"),
     ("--waypoint-spacing (replay)", "m", WAYPOINT_SPACING_M, "below: closer than the RMF's size"),
@@ -167,7 +228,9 @@ __all__ = [
     "LIMITS",
     "NOISE_LIMITS",
     "POLICY",
+    "RAY_ADDRESS",
     "SEED",
+    "SEEDS",
     "SEED_MAX",
     "PolicyPath",
     "Real",

@@ -82,8 +82,17 @@ def demo(policy_path: Path | None, record_path: Path) -> None:
     help="Write the Markdown report here (`make bench`: docs/benchmarks.md).",
 )
 @click.option("--quick", is_flag=True, help="Fewer repeats (for a smoke test).")
+@click.option(
+    "--only",
+    type=click.Choice(["parallel"]),
+    default=None,
+    help="Measure this section alone; its figures replace that section of the --out JSON "
+    "(the others stay as they were measured) and the Markdown is written from the result.",
+)
 @user_errors
-def bench(json_path: Path | None, markdown_path: Path | None, quick: bool) -> None:
+def bench(
+    json_path: Path | None, markdown_path: Path | None, quick: bool, only: str | None
+) -> None:
     """Measure ray casting, features, environment and data speeds; print the Markdown report.
 
     It writes files only where --out and --markdown say (their folders must exist), and
@@ -93,6 +102,18 @@ def bench(json_path: Path | None, markdown_path: Path | None, quick: bool) -> No
     from rmfcli.outputs import check_distinct
 
     check_distinct({}, {"--out": json_path, "--markdown": markdown_path})
-    result = run_all(quick=quick)
+    if only == "parallel":
+        from rmfcli.bench_parallel import bench_parallel, merge_into
+
+        section = bench_parallel(episodes=8 if quick else 30, rounds=1 if quick else 2)
+        result = merge_into(json_path, only, section)
+        if "raycasting" not in result:  # no whole report to merge into: this section alone
+            from rmfcli.bench_parallel import markdown_rows
+
+            write(result, json_path, None)
+            click.echo("\n".join(markdown_rows(section)))
+            return
+    else:
+        result = run_all(quick=quick)
     write(result, json_path, markdown_path)
     click.echo(markdown(result))

@@ -5,11 +5,17 @@ from __future__ import annotations
 import json
 import time
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import click
 
-from rmfcli.cli import cli, user_errors
+from rmfcli.cli import cli, fail, user_errors
 from rmfcli.commands import options as opt
+
+if TYPE_CHECKING:
+    from rmfcli.parallel import Failure
+    from rmfcli.rl.config import TrainConfig
+    from rmfcli.sweep import SweepRun
 
 
 @cli.command()
@@ -116,6 +122,36 @@ from rmfcli.commands import options as opt
     "--print-config", is_flag=True, help="Print the fully resolved configuration as YAML and exit."
 )
 @click.option("--no-progress", is_flag=True, help="No progress bar.")
+@click.option(
+    "--seeds",
+    type=opt.SEEDS,
+    default=None,
+    help="Train one independent run per seed (0-4, or 0,3,7), each in its own folder under "
+    "--out, which also gets a summary over the seeds (sweep.json, sweep.md, curves.png).",
+)
+@click.option(
+    "--set",
+    "grid",
+    multiple=True,
+    metavar="KEY=V1,V2",
+    help="With or without --seeds: cross these configuration values (dotted keys as in "
+    "--print-config, e.g. algo.learning_rate=1e-3,3e-4); repeat for several keys.",
+)
+@click.option(
+    "--workers",
+    type=opt.WORKERS,
+    default=None,
+    help="Runs of a sweep trained at once on this machine [default: every core / --num-envs]; "
+    "with --ray, the most at once.",
+)
+@click.option(
+    "--ray",
+    "ray_address",
+    type=opt.RAY_ADDRESS,
+    default=None,
+    help="Train a sweep's runs as Ray tasks: auto (the cluster `ray start` runs here, else a "
+    "local one) or HOST:PORT of a head node (docs/training.md).",
+)
 @user_errors
 def train(
     stage: str,
@@ -139,6 +175,10 @@ def train(
     resume: Path | None,
     print_config: bool,
     no_progress: bool,
+    seeds: tuple[int, ...] | None,
+    grid: tuple[str, ...],
+    workers: int | None,
+    ray_address: str | None,
 ) -> None:
     """Train a controller in the simulator through the curriculum (SPEC §5–6).
 
@@ -153,6 +193,15 @@ def train(
     from rmfcli.rl.train import train as run_training
 
     task = _task(task, old_task)
+    sweep = seeds is not None or bool(grid)
+    if not sweep and (workers is not None or ray_address is not None):
+        raise ConfigError("--workers and --ray train a sweep: give --seeds or --set too")
+    if sweep and (resume is not None or init_policy is not None):
+        which = "--resume" if resume is not None else "--init"
+        raise ConfigError(
+            f"{which} is for one run; a sweep's runs resume one by one (rmfcli train --resume "
+            "OUT/seed-S)"
+        )
 
     if resume is not None:
         results = run_training(
@@ -190,6 +239,9 @@ def train(
     )
     if demo_steps is not None:
         cfg = replace(cfg, expert=replace(cfg.expert, demo_steps=demo_steps))
+    if sweep:
+        _sweep(cfg, seeds or (seed,), grid, out, workers, ray_address, print_config, preset)
+        return
     if print_config:
         click.echo(yaml.safe_dump(resolved_config(cfg), sort_keys=False), nl=False)
         return
@@ -199,6 +251,68 @@ def train(
         cfg, out, init_policy=init_policy, log=click.echo, show_progress=not no_progress
     )
     _summary(results, out)
+
+
+def _sweep(
+    cfg: TrainConfig,
+    seeds: tuple[int, ...],
+    grid: tuple[str, ...],
+    out: Path | None,
+    workers: int | None,
+    ray_address: str | None,
+    print_config: bool,
+    preset: str,
+) -> None:
+    """``--seeds`` / ``--set``: plan every run (each configuration checked before any
+    trains), train them (``rmfcli.sweep``), print the summary."""
+    import yaml
+
+    from rmfcli.parallel import Failure
+    from rmfcli.rl.train import resolved_config
+    from rmfcli.sweep import parse_grid, plan, run_sweep
+
+    runs = plan(cfg, seeds, parse_grid(grid))
+    if ray_address is not None and not print_config:
+        from rmfcli.parallel import check_ray_address
+
+        check_ray_address(ray_address)  # before any work: an unreachable cluster fails fast
+    if print_config:
+        for run in runs:
+            click.echo(f"# {run.name}")
+            click.echo(yaml.safe_dump(resolved_config(run.config), sort_keys=False), nl=False)
+        return
+    out = out or Path("runs") / f"{cfg.controller}-{preset}-sweep-{time.strftime('%Y%m%d-%H%M%S')}"
+    where = f"Ray at {ray_address}" if ray_address else "worker processes on this machine"
+    click.echo(f"training {len(runs)} run(s) into {out}/ on {where}")
+
+    def finished(run: SweepRun, outcome: dict[str, Any] | Failure) -> None:
+        if isinstance(outcome, Failure):
+            click.echo(f"{run.name}: FAILED — {outcome.message}", err=True)
+            return
+        stages = ", ".join(
+            f"stage {st['stage']} {st['evaluation']['success_rate']:.0%} success"
+            for st in outcome["stages"]
+            if "success_rate" in st["evaluation"]
+        )
+        click.echo(
+            f"{run.name}: done in {outcome['wall_s'] / 60:.1f} min ({stages or 'no evaluation'})"
+        )
+
+    summary = run_sweep(runs, out, workers=workers, ray_address=ray_address, on_done=finished)
+    for point, p in summary["points"].items():
+        for stage, st in p["stages"].items():
+            sr, cr = st["success_rate"], st["collision_rate"]
+            if sr["mean"] is None:
+                continue
+            click.echo(
+                f"{point + ': ' if point else ''}stage {stage} over {len(st['seeds'])} seed(s): "
+                f"success {sr['mean']:.1%} ± {sr['std']:.1%} (min {sr['min']:.0%}), collisions "
+                f"{cr['mean']:.1%} ± {cr['std']:.1%}"
+            )
+    click.echo(f"summary: {out / 'sweep.md'}, {out / 'sweep.json'}; curves: {out / 'curves.png'}")
+    if summary["failed"]:
+        # Not a usage error (2): the summary of the others is written; exit 1 says "not all".
+        fail(f"{summary['failed']} of {summary['runs']} runs failed (see above)", code=1)
 
 
 def _stages(text: str) -> tuple[int, ...]:
@@ -305,6 +419,14 @@ def policy_info(path: Path, as_json: bool) -> None:
     )
     click.echo(f"  LiDAR        {meta['lidar_profile']}, decisions at {meta['decision_hz']} Hz")
     click.echo(f"  action       [-1, 1]³ × {meta['action_scale_mps2']} m/s², world frame")
+    if meta.get("safety_filter") is not None:
+        from rmfcli.safety import SafetyParams
+
+        settings = SafetyParams.from_dict(meta["safety_filter"]).to_dict()
+        click.echo(
+            "  flies behind the LiDAR safety filter: "
+            + ", ".join(f"{k} {v:g}" for k, v in settings.items())
+        )
     click.echo(
         f"  training     preset {meta['preset']}, stage {meta['stage']}, {meta['steps']} steps, seed {meta['seed']}"
     )

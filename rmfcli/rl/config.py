@@ -101,12 +101,22 @@ class ConfinedConfig:
         q_weight: α of the actor's Q term in this stage (None: ``algo.q_weight``). The
             privileged expert is right where the critic, fitting sparse goals in cluttered
             rock, is not yet: a small α leaves the expert term in charge (DAgger).
+        safety_filter: ``SafetyParams`` fields of the LiDAR safety filter (``rmfcli.safety``)
+            the policy learns behind in this stage ({} = its defaults; None = none). The
+            policy file stores it, so every later flight of the policy applies it too.
     """
 
     privileged_expert: bool = True
     lidar_noise: dict[str, float] = field(default_factory=dict)
     randomisation: dict[str, float] = field(default_factory=dict)
     q_weight: float | None = None
+    safety_filter: dict[str, float] | None = None
+
+    def __post_init__(self) -> None:
+        if self.safety_filter is not None:
+            from rmfcli.safety import SafetyParams
+
+            SafetyParams.from_dict(self.safety_filter)  # refuses unknown or bad settings
 
 
 @dataclass(frozen=True)
@@ -237,6 +247,8 @@ DEFAULT_CONFINED = ConfinedConfig(
         "mount_offset_max_m": 0.03,
         "mount_tilt_max_deg": 2.0,
     },
+    # The policy learns behind the filter it will fly behind (docs/training.md).
+    safety_filter={},
 )
 
 

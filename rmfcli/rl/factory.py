@@ -46,20 +46,31 @@ def env_config(cfg: TrainConfig, stage: int) -> EnvConfig:
     )
 
 
-def _make_env(env_cfg: EnvConfig) -> Any:
+def _make_env(env_cfg: EnvConfig, safety: dict[str, float] | None = None) -> Any:
     from rmfcli.sim.env import RmfEnv
 
-    return RmfEnv(config=env_cfg)
+    env = RmfEnv(config=env_cfg)
+    if safety is None:
+        return env
+    from rmfcli.safety import SafetyFilter, SafetyFilterWrapper, SafetyParams
+
+    return SafetyFilterWrapper(env, SafetyFilter(env_cfg.features, SafetyParams.from_dict(safety)))
 
 
-def make_vec_env(env_cfg: EnvConfig, num_envs: int, seed: int) -> Any:
-    """``num_envs`` environments, in subprocesses when more than one, with episode statistics.
+def make_vec_env(
+    env_cfg: EnvConfig, num_envs: int, seed: int, safety: dict[str, float] | None = None
+) -> Any:
+    """``num_envs`` environments, in subprocesses when more than one, with episode statistics;
+    with ``safety`` (``SafetyParams`` fields), each behind the safety filter the policy will
+    fly with, so that it learns what the filter lets through.
 
     Each subprocess builds its own Open3D scene: it cannot be pickled (MEASURED.md).
     """
     from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecMonitor
 
-    fns: list[Callable[[], Any]] = [functools.partial(_make_env, env_cfg) for _ in range(num_envs)]
+    fns: list[Callable[[], Any]] = [
+        functools.partial(_make_env, env_cfg, safety) for _ in range(num_envs)
+    ]
     venv = DummyVecEnv(fns) if num_envs == 1 else SubprocVecEnv(fns, start_method="forkserver")
     venv.seed(seed)
     return VecMonitor(venv, info_keywords=("is_success", "collision"))

@@ -134,6 +134,19 @@ def check_metadata(metadata: Any, source: str = "policy") -> FeatureParams:
         features = FeatureParams.from_dict(feats)
     except RmfError as err:
         raise PolicyError(f"{source}: metadata features: {err}") from None
+    settings = metadata.get("safety_filter")
+    if settings is not None:
+        from rmfcli.safety import SafetyParams
+
+        if not isinstance(settings, dict):
+            raise PolicyError(
+                f"{source}: metadata safety_filter must be a mapping of settings or null, "
+                f"got {_short(settings)}"
+            )
+        try:
+            SafetyParams.from_dict(settings)
+        except (RmfError, TypeError) as err:
+            raise PolicyError(f"{source}: metadata {err}") from None
     task = metadata["task"]
     want = 6 + (features.size if task == "oa" else 1)
     if metadata["observation_size"] != want:

@@ -91,7 +91,12 @@ def _export(model: Any, cfg: TrainConfig, env_cfg: Any, stage: int, path: Path) 
         stage=stage,
         steps=int(model.num_timesteps),
         seed=cfg.seed,
-        extra={"controller": cfg.controller, "algo": cfg.algo.name, "lidar_noise": cfg.lidar_noise},
+        extra={
+            "controller": cfg.controller,
+            "algo": cfg.algo.name,
+            "lidar_noise": cfg.lidar_noise,
+            "safety_filter": stage_safety_filter(cfg, stage),
+        },
     )
     return save_policy(module, meta, path)
 
@@ -183,6 +188,15 @@ def expert_actions(venv: Any, expert: Any, obs: np.ndarray) -> np.ndarray:
     if expert is not None:
         return np.asarray(expert(obs), dtype=np.float32)
     return np.stack(venv.env_method("expert_action")).astype(np.float32)
+
+
+def stage_safety_filter(cfg: TrainConfig, stage: int) -> dict[str, float] | None:
+    """The safety filter ``stage`` learns behind (``ConfinedConfig.safety_filter``): the
+    confined stage's, no other."""
+    from rmfcli.sim.stages import get_stage
+
+    confined = cfg.controller == "oa" and get_stage(stage).confined
+    return cfg.confined.safety_filter if confined else None
 
 
 def stage_q_weight(cfg: TrainConfig, stage: int) -> float:
@@ -319,7 +333,12 @@ def train(
                 continue
             word = _stage_word(cfg)
             env_cfg = env_config(cfg, stage)
-            venv = make_vec_env(env_cfg, cfg.num_envs, seed=cfg.seed + 7919 * index)
+            venv = make_vec_env(
+                env_cfg,
+                cfg.num_envs,
+                seed=cfg.seed + 7919 * index,
+                safety=stage_safety_filter(cfg, stage),
+            )
             expert = make_expert(cfg, env_cfg)
             stage_steps = cfg.stage_steps(stage)
             t0 = time.perf_counter()
@@ -387,9 +406,10 @@ def train(
             evaluation: dict[str, Any] = {}
             if cfg.eval_episodes > 0:
                 from rmfcli.rl.policy_file import load_policy
+                from rmfcli.safety import filtered
 
                 evaluation = evaluate(
-                    load_policy(policy_path), env_cfg, cfg.eval_episodes, seed=cfg.seed
+                    filtered(load_policy(policy_path)), env_cfg, cfg.eval_episodes, seed=cfg.seed
                 )
             evaluation.update(
                 {

@@ -34,6 +34,8 @@ REMOVED_COLOR = (230, 40, 40)
 KEPT_COLOR = (80, 160, 255)
 FEATURE_COLOR = (255, 200, 0)
 WAYPOINT_COLOR = (40, 200, 80)
+ESTIMATE_COLOR = (240, 160, 30)  # the trajectory a replay flies on when it was estimated
+RECORDED_COLOR = (120, 120, 255)  # the recording's own trajectory beside it
 # A full 28,800-point cloud costs ≈ 350 KB a frame in an .rrd; every 10th scan (1 Hz) keeps a
 # minute of flight near 9 MB (os1-64) or 21 MB (puck-lite). ``cloud_every=1`` logs them all.
 DEFAULT_CLOUD_EVERY = 10
@@ -52,6 +54,7 @@ class Recorder(Protocol):
     def log_world_mesh(self, vertices: FloatArray, triangles: npt.NDArray[np.integer]) -> None: ...
     def log_waypoints(self, waypoints_world: FloatArray) -> None: ...
     def log_reference_path(self, path_world: FloatArray) -> None: ...
+    def log_trajectory(self, name: str, positions_world: FloatArray) -> None: ...
     def log_step(
         self,
         time_s: float,
@@ -80,6 +83,9 @@ class NullRecorder:
         pass
 
     def log_reference_path(self, path_world: FloatArray) -> None:
+        pass
+
+    def log_trajectory(self, name: str, positions_world: FloatArray) -> None:
         pass
 
     def log_step(
@@ -172,6 +178,25 @@ class RerunRecorder:
             rr.LineStrips3D(
                 [np.asarray(path_world, dtype=np.float32)], colors=WAYPOINT_COLOR, radii=0.03
             ),
+            static=True,
+        )
+
+    def log_trajectory(self, name: str, positions_world: FloatArray) -> None:
+        """A sensor trajectory of the recording (recorded or estimated poses) as
+        ``world/trajectories/NAME``; NaN positions (no pose) split the line."""
+        rr = self._rr
+        pts = np.asarray(positions_world, dtype=np.float32).reshape(-1, 3)
+        ok = np.asarray(np.isfinite(pts).all(axis=1), dtype=bool)
+        pieces, start = [], 0
+        for i in range(len(pts) + 1):
+            if i == len(pts) or not ok[i]:
+                if i - start >= 2:
+                    pieces.append(pts[start:i])
+                start = i + 1
+        color = ESTIMATE_COLOR if name == "sensor_poses_used" else RECORDED_COLOR
+        self._rec.log(
+            f"world/trajectories/{name}",
+            rr.LineStrips3D(pieces, colors=color, radii=0.02),
             static=True,
         )
 

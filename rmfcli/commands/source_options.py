@@ -1,0 +1,68 @@
+"""The options every command that reads a recording shares: how to read it (``--meta``,
+``--rate``, ``--poses-file``) and which poses to use (``--poses``)."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any, TypeVar
+
+import click
+
+from rmfcli.commands.options import Real
+
+F = TypeVar("F", bound=Callable[..., Any])
+
+POSE_MODES = ("recorded", "lidar-odometry", "auto")  # rmfcli.odometry.POSE_MODES, kept light
+MAX_RATE_HZ = 1_000.0  # no spinning LiDAR turns faster
+
+
+def poses_option(func: F) -> F:
+    """``--poses recorded|lidar-odometry|auto``."""
+    return click.option(
+        "--poses",
+        "poses_mode",
+        type=click.Choice(POSE_MODES),
+        default="recorded",
+        show_default=True,
+        help="Which poses: the recording's own; estimated from the LiDAR (KISS-ICP); or auto, "
+        "the recording's where it has them, else estimated.",
+    )(func)
+
+
+def reader_options(func: F) -> F:
+    """``--meta``, ``--rate``, ``--poses-file``: what pcap captures and frame folders need."""
+    for option in reversed(
+        [
+            click.option(
+                "--meta",
+                type=click.Path(dir_okay=False, path_type=Path),
+                default=None,
+                help="An Ouster pcap's metadata JSON (default: the one beside it).",
+            ),
+            click.option(
+                "--rate",
+                "rate_hz",
+                type=Real(0.0, MAX_RATE_HZ, lo_open=True),
+                default=None,
+                help="Frames per second of a folder of frames (default: stamps from the file "
+                "names).",
+            ),
+            click.option(
+                "--poses-file",
+                type=click.Path(dir_okay=False, path_type=Path),
+                default=None,
+                help="KITTI poses (one line a frame) for a folder of frames or a pcap "
+                "(default: poses.txt in the folder).",
+            ),
+        ]
+    ):
+        func = option(func)
+    return func
+
+
+def source_options(meta: Path | None, rate_hz: float | None, poses_file: Path | None) -> Any:
+    """The ``rmfcli.sources.SourceOptions`` of the parsed options."""
+    from rmfcli.sources import SourceOptions
+
+    return SourceOptions(meta=meta, rate_hz=rate_hz, poses_file=poses_file)

@@ -1,0 +1,215 @@
+"""A safety filter on the LiDAR features: the nearest commanded acceleration that can still stop.
+
+A learned policy flies well on average and badly at the tail: in a 1.5 m tunnel one leg in ten
+ends against the wall (docs/training.md). The filter bounds that tail with what the policy
+itself sees — the N·K bin distances of ``s_pc`` and the velocity of the observation — and
+nothing else, so it runs on the real RMF as it runs here.
+
+Each near bin j (range d_j, centre direction n_j, {b}; the RMF holds yaw 0, so {b} and {w}
+differ by the small tilt only) allows an approach speed that braking at ``brake_mps2`` can
+still cancel before ``stop_distance_m``:
+
+    u_j = sqrt(2 · b · (d_j − d_stop))          for d_j ≥ d_stop,
+    u_j = −recede_gain · (d_stop − d_j)         inside it (back off, gently).
+
+The velocity one response time τ after the command, v + a·τ, must respect every bound:
+n_jᵀ a ≤ (u_j − n_jᵀ v) / τ. The filtered action is the acceleration nearest the controller's
+that meets these half-spaces and the box [−a_max, a_max]³ — a small QP, solved by Hildreth's
+dual coordinate ascent (exact in the limit, a few dozen sweeps here). Where the bounds
+contradict each other (walls on all sides nearer than d_stop) the iteration cap leaves the
+nearest compromise, clipped to the box: the filter never makes an action non-finite.
+
+Why d_stop is well outside the RMF's 0.15 m half-width: the LiDAR drops returns nearer than
+its minimum range (0.3 m for the Ouster profiles), so a wall closer than that vanishes from
+``s_pc``; the filter must act before the RMF gets there.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, fields
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import numpy.typing as npt
+
+from rmfcli.controllers import bin_directions
+from rmfcli.errors import ConfigError
+from rmfcli.features import FeatureParams
+from rmfcli.flight import Controller
+
+# The observation's layout (SPEC §3): [p_ref − p (3), −v (3), s_pc (N·K)].
+_VELOCITY = slice(3, 6)
+_FEATURES_START = 6
+
+
+@dataclass(frozen=True)
+class SafetyParams:
+    """Settings of the safety filter (module docstring).
+
+    Attributes:
+        stop_distance_m: bin range at which the approach speed must be zero, metres from the
+            LiDAR (the RMF's centre).
+        brake_mps2: deceleration the allowed approach speed assumes, m/s² (below a_max, so
+            braking leaves authority to steer).
+        response_s: time from a command to the velocity it asks for, seconds (one decision
+            period plus the vehicle's lag).
+        influence_m: bins farther than this bound nothing, metres.
+        recede_gain: speed away from a bin per metre inside ``stop_distance_m``, 1/s.
+        accel_limit_mps2: the action box, m/s² per axis (the environment's a_max).
+        sweeps: Hildreth iterations over all bounds.
+    """
+
+    stop_distance_m: float = 0.5
+    brake_mps2: float = 0.5
+    response_s: float = 0.2
+    influence_m: float = 2.0
+    recede_gain: float = 1.0
+    accel_limit_mps2: float = 1.0
+    sweeps: int = 30
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            value = getattr(self, f.name)
+            if not (isinstance(value, int | float) and np.isfinite(value) and value > 0):
+                raise ConfigError(
+                    f"safety filter: {f.name} must be a positive number, got {value!r}"
+                )
+        if not isinstance(self.sweeps, int) or isinstance(self.sweeps, bool):
+            raise ConfigError(f"safety filter: sweeps must be an integer, got {self.sweeps!r}")
+        if self.influence_m <= self.stop_distance_m:
+            raise ConfigError(
+                f"safety filter: influence_m ({self.influence_m}) must exceed stop_distance_m "
+                f"({self.stop_distance_m})"
+            )
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> SafetyParams:
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(data) - known)
+        if unknown:
+            raise ConfigError(f"safety filter: unknown setting(s) {', '.join(unknown)}")
+        return cls(**data)
+
+
+class SafetyFilter:
+    """Maps (observation, action) to the nearest safe action (module docstring)."""
+
+    def __init__(self, features: FeatureParams, params: SafetyParams | None = None) -> None:
+        self.features = features
+        self.params = params or SafetyParams()
+        self._directions = bin_directions(features)  # (N·K, 3) unit, {b}
+
+    def bounds(
+        self, observation: npt.NDArray[np.floating[Any]]
+    ) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
+        """The active half-spaces nᵀa ≤ c of one observation: (J, 3) normals, (J,) limits m/s²."""
+        p = self.params
+        obs = np.asarray(observation, dtype=np.float64).reshape(-1)
+        velocity = -obs[_VELOCITY]
+        ranges = obs[_FEATURES_START : _FEATURES_START + self.features.size]
+        near = np.isfinite(ranges) & (ranges < p.influence_m)
+        n = self._directions[near]
+        d = ranges[near]
+        allowed = np.where(
+            d >= p.stop_distance_m,
+            np.sqrt(2.0 * p.brake_mps2 * np.maximum(d - p.stop_distance_m, 0.0)),
+            -p.recede_gain * (p.stop_distance_m - d),
+        )
+        return n, (allowed - n @ velocity) / p.response_s
+
+    def __call__(
+        self, observation: npt.NDArray[np.floating[Any]], action: npt.NDArray[np.floating[Any]]
+    ) -> npt.NDArray[np.float32]:
+        """(3,) the filtered acceleration, m/s², {w}, for one (6 + N·K,) observation."""
+        p = self.params
+        a_max = p.accel_limit_mps2
+        a = np.clip(np.asarray(action, dtype=np.float64).reshape(3), -a_max, a_max)
+        n, c = self.bounds(observation)
+        if len(c) == 0 or np.all(n @ a <= c):
+            return a.astype(np.float32)
+        # The box as six more half-spaces, so the projection respects it too.
+        eye = np.eye(3)
+        normals = np.vstack([n, eye, -eye])
+        limits = np.concatenate([c, np.full(6, a_max)])
+        safe = _project(a, normals, limits, p.sweeps)
+        return np.clip(safe, -a_max, a_max).astype(np.float32)
+
+
+def _project(
+    x0: npt.NDArray[np.float64],
+    normals: npt.NDArray[np.float64],
+    limits: npt.NDArray[np.float64],
+    sweeps: int,
+) -> npt.NDArray[np.float64]:
+    """(3,) the point nearest ``x0`` with ``normals @ x <= limits``: Hildreth's dual
+    coordinate ascent. Plain floats: on 3-vectors numpy's per-call cost is the whole cost."""
+    x0_, x1, x2 = (float(v) for v in x0)
+    rows = [(*map(float, n), float(c)) for n, c in zip(normals, limits, strict=True)]
+    inv = [1.0 / (n0 * n0 + n1 * n1 + n2 * n2) for n0, n1, n2, _ in rows]
+    lam = [0.0] * len(rows)
+    for _ in range(sweeps):
+        for j, (n0, n1, n2, c) in enumerate(rows):
+            new = max(0.0, lam[j] + (n0 * x0_ + n1 * x1 + n2 * x2 - c) * inv[j])
+            step = new - lam[j]
+            if step:
+                x0_, x1, x2 = x0_ - step * n0, x1 - step * n1, x2 - step * n2
+                lam[j] = new
+    return np.array([x0_, x1, x2])
+
+
+class FilteredController:
+    """A controller whose every action passes through a ``SafetyFilter`` first."""
+
+    def __init__(self, controller: Controller, safety: SafetyFilter) -> None:
+        self.controller = controller
+        self.safety = safety
+
+    def reset(self) -> None:
+        reset = getattr(self.controller, "reset", None)
+        if reset is not None:
+            reset()
+
+    def __call__(self, observation: npt.NDArray[np.float32]) -> npt.NDArray[np.float32]:
+        return self.safety(observation, self.controller(observation))
+
+
+def filtered(policy: Any) -> Any:
+    """``policy`` behind the safety filter its metadata names (``safety_filter``), or as it is
+    when it names none."""
+    settings = policy.metadata.get("safety_filter")
+    if settings is None:
+        return policy
+    return FilteredController(
+        policy, SafetyFilter(policy.features, SafetyParams.from_dict(settings))
+    )
+
+
+class SafetyFilterWrapper(gym.Wrapper[Any, Any, Any, Any]):
+    """An environment whose actions pass the safety filter on the latest observation: what a
+    policy that flies behind the filter trains in. The learner's replay buffer keeps its own
+    (unfiltered) action; the filter is part of the dynamics it learns."""
+
+    def __init__(self, env: gym.Env[Any, Any], safety: SafetyFilter) -> None:
+        super().__init__(env)
+        self.safety = safety
+        self._observation: Any = None
+
+    def reset(self, **kwargs: Any) -> tuple[Any, dict[str, Any]]:
+        obs, info = self.env.reset(**kwargs)
+        self._observation = obs
+        return obs, info
+
+    def step(self, action: Any) -> tuple[Any, float, bool, bool, dict[str, Any]]:
+        obs, reward, terminated, truncated, info = self.env.step(
+            self.safety(self._observation, action)
+        )
+        self._observation = obs
+        return obs, float(reward), terminated, truncated, info
+
+    def expert_action(self) -> Any:
+        """The privileged expert's action (``RmfEnv.expert_action``), for the demonstrations."""
+        return self.env.unwrapped.expert_action()  # type: ignore[attr-defined]

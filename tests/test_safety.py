@@ -1,0 +1,175 @@
+"""The LiDAR-bin safety filter: the nearest action that can still stop, checked against an
+independent QP solver and in flight."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+import torch
+from policy_fixtures import oa_metadata
+from scipy.optimize import minimize
+
+from rmfcli.controllers import bin_directions
+from rmfcli.errors import ConfigError
+from rmfcli.features import FeatureParams
+from rmfcli.flight import Controller
+from rmfcli.safety import FilteredController, SafetyFilter, SafetyParams
+
+FEATURES = FeatureParams()
+
+
+def observation(velocity: tuple[float, float, float], ranges: dict[int, float]) -> np.ndarray:
+    s_pc = np.full(FEATURES.size, 20.0)
+    for j, d in ranges.items():
+        s_pc[j] = d
+    return np.concatenate([[5.0, 0.0, 0.0], -np.asarray(velocity), s_pc]).astype(np.float32)
+
+
+def test_free_space_leaves_the_action_alone() -> None:
+    f = SafetyFilter(FEATURES)
+    action = np.array([0.7, -0.2, 0.1], dtype=np.float32)
+    np.testing.assert_array_equal(f(observation((1.0, 0.0, 0.0), {}), action), action)
+
+
+def test_a_wall_ahead_turns_full_throttle_into_braking() -> None:
+    f = SafetyFilter(FEATURES)
+    ahead = bin_directions(FEATURES)
+    # Sector 0 spans azimuth 0–45°; its middle stack looks level: a wall 0.7 m away there.
+    j = 0 * FEATURES.stacks + 1
+    obs = observation((0.5, 0.0, 0.0), {j: 0.7})
+    out = f(obs, np.array([1.0, 0.0, 0.0]))
+    p = f.params
+    allowed = np.sqrt(2 * p.brake_mps2 * (0.7 - p.stop_distance_m))
+    v_next = np.array([0.5, 0.0, 0.0]) + p.response_s * out
+    assert v_next @ ahead[j] <= allowed + 1e-6
+    assert out @ ahead[j] < 0.0  # it now brakes along the bin
+
+
+def test_inside_the_stop_distance_it_backs_off() -> None:
+    f = SafetyFilter(FEATURES)
+    j = 4 * FEATURES.stacks + 1  # sector 4: behind (azimuth 180–225°)
+    out = f(observation((0.0, 0.0, 0.0), {j: 0.32}), np.zeros(3))
+    assert out @ bin_directions(FEATURES)[j] < -0.1
+
+
+def test_matches_an_independent_qp_solver() -> None:
+    """On random feasible cases the filter's action is the QP's minimiser (SLSQP)."""
+    rng = np.random.default_rng(3)
+    f = SafetyFilter(FEATURES, SafetyParams(sweeps=400))
+    checked = 0
+    for _ in range(60):
+        near = rng.choice(FEATURES.size, size=rng.integers(1, 4), replace=False)
+        obs = observation(
+            tuple(rng.uniform(-0.6, 0.6, 3)), {int(j): float(rng.uniform(0.6, 1.8)) for j in near}
+        )
+        action = rng.uniform(-1.0, 1.0, 3)
+        n, c = f.bounds(obs)
+        cons = [{"type": "ineq", "fun": lambda a, n=n, c=c: c - n @ a}]
+        ref = minimize(
+            lambda a, target=action: np.sum((a - target) ** 2),
+            np.zeros(3),
+            jac=lambda a, target=action: 2 * (a - target),
+            bounds=[(-1.0, 1.0)] * 3,
+            constraints=cons,
+            method="SLSQP",
+            options={"ftol": 1e-12, "maxiter": 500},
+        )
+        if not ref.success or np.any(c - n @ ref.x < -1e-6):
+            continue  # infeasible within the box: no unique reference
+        np.testing.assert_allclose(f(obs, action), ref.x, atol=2e-3)
+        checked += 1
+    assert checked >= 40
+
+
+def test_output_is_finite_and_boxed_even_when_boxed_in() -> None:
+    f = SafetyFilter(FEATURES)
+    walls = {j: 0.31 for j in range(FEATURES.size)}  # nearer than d_stop on every side
+    out = f(observation((1.0, -1.0, 0.5), walls), np.array([1.0, 1.0, 1.0]))
+    assert np.isfinite(out).all() and np.all(np.abs(out) <= 1.0)
+
+
+@pytest.mark.parametrize(
+    "bad", [{"stop_distance_m": 0.0}, {"brake_mps2": float("nan")}, {"influence_m": 0.3}]
+)
+def test_bad_settings_are_refused(bad: dict[str, float]) -> None:
+    with pytest.raises(ConfigError):
+        SafetyParams.from_dict(bad)
+    with pytest.raises(ConfigError, match="unknown"):
+        SafetyParams.from_dict({"stop_m": 1.0})
+
+
+def test_the_filter_keeps_a_field_off_a_wall_it_would_hit() -> None:
+    """A goal straight through a wall: the field alone crashes into it (its repulsion is too
+    weak at 1 m/s), the filtered field stops short."""
+    from rmfcli.controllers import GoalSeekingController
+    from rmfcli.flight import fly_episode
+    from rmfcli.sim.env import RmfEnv
+    from rmfcli.sim.world import Box, World
+
+    wall = Box(center=(3.0, 0.0, 2.0), size=(0.4, 6.0, 4.0))
+    world = World(
+        name="wall",
+        obstacles=(wall,),
+        floor_size=(20.0, 20.0),
+        spawn=(0.0, 0.0, 1.5),
+        waypoints=((6.0, 0.0, 1.5),),
+    )
+    results = {}
+    controllers: dict[str, Controller] = {
+        "bare": GoalSeekingController(),
+        "filtered": FilteredController(GoalSeekingController(), SafetyFilter(FEATURES)),
+    }
+    for name, controller in controllers.items():
+        env = RmfEnv(world=world, spawn_jitter_m=0.0, episode_s=20.0)
+        results[name] = fly_episode(env, controller, seed=0)
+        env.close()
+    assert results["bare"].collision
+    assert not results["filtered"].collision
+    assert results["filtered"].min_clearance_m > 0.3
+
+
+class _FullThrottle(torch.nn.Module):
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        return torch.ones(obs.shape[0], 3)
+
+
+def test_a_policy_trained_behind_the_filter_flies_behind_it(tmp_path: Path) -> None:
+    from rmfcli.evaluate import controller_spec
+    from rmfcli.rl.policy_file import save_policy
+
+    module = torch.jit.script(_FullThrottle().eval())
+    path = save_policy(
+        module, oa_metadata(safety_filter={"stop_distance_m": 0.6}), tmp_path / "p.pt"
+    )
+    wall = observation((0.5, 0.0, 0.0), {0 * FEATURES.stacks + 1: 0.7})
+    auto = controller_spec(path, None)
+    assert auto.safety_filter == {"stop_distance_m": 0.6}
+    assert auto.make()(wall)[0] < 0.0  # braking, not the network's full throttle
+    off = controller_spec(path, None, safety_filter="off")
+    assert off.safety_filter is None
+    np.testing.assert_array_equal(off.make()(wall), np.ones(3, dtype=np.float32))
+
+
+def test_baselines_fly_bare_unless_asked(tmp_path: Path) -> None:
+    from rmfcli.evaluate import controller_spec
+
+    assert controller_spec(None, "potential-field").safety_filter is None
+    assert controller_spec(None, "potential-field", safety_filter="on").safety_filter == {}
+    with pytest.raises(ConfigError, match="safety filter mode"):
+        controller_spec(None, "potential-field", safety_filter="maybe")
+
+
+@pytest.mark.parametrize(
+    "bad", ["on", {"stop_distance_m": -1.0}, {"sweeps": 2.5}, {"unknown_setting": 1.0}]
+)
+def test_policy_files_with_bad_filter_settings_are_refused(tmp_path: Path, bad: Any) -> None:
+    from rmfcli.errors import PolicyError
+    from rmfcli.rl.policy_file import load_policy, save_policy
+
+    module = torch.jit.script(_FullThrottle().eval())
+    path = save_policy(module, oa_metadata(safety_filter=bad), tmp_path / "p.pt")
+    with pytest.raises(PolicyError, match="safety"):
+        load_policy(path)
