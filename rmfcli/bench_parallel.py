@@ -138,7 +138,11 @@ def markdown_rows(pr: dict[str, Any]) -> list[str]:
     seen = [x for c in pr["configurations"].values() for x in c.get("others_busy_cores", [])]
     busy = (
         f" Other jobs kept {min(seen):.1f}–{max(seen):.1f} of the {pr['cpus']} cores busy "
-        "just before the configurations started (2 s samples)."
+        "just before the configurations started (2 s samples). Where they do, the ratios "
+        "measure the scheduler's shares, not the workers: Linux's autogroup scheduling gives "
+        "each session one share of the cores, so this command's own worker processes share "
+        "its one, while Ray's workers — started by Ray's daemon in a session of their own — "
+        "get another beside it."
         if seen
         else ""
     )

@@ -347,18 +347,7 @@ def filter_bag(
                 continue
             cloud, msg = bag.decode_cloud(raw, keep_fields=False)
             frame = cloud.frame_id
-            t0 = time.perf_counter()
-            res = statistical_outlier_removal(cloud.points, params)
-            ms = (time.perf_counter() - t0) * 1e3
-            scans.append(
-                {
-                    "stamp_ns": cloud.stamp_ns,
-                    "points_in": res.valid,
-                    "points_kept": res.kept,
-                    "ms": round(ms, 3),
-                    "filtered": res.filtered,
-                }
-            )
+            res = _filter_scan(cloud, params, scans)
             kept_pts = cloud.points[res.keep]
             removed_pts = cloud.points[~res.keep]
             recorder.log_scan(cloud.stamp_ns, cloud.frame_id, kept_pts, removed_pts)
@@ -383,21 +372,7 @@ def filter_bag(
         else:
             _save_filtered_npz(tmp_out, arrays, frame, params)
         recorder.close()
-    pin = sum(s["points_in"] for s in scans)
-    pkept = sum(s["points_kept"] for s in scans)
-    return {
-        "input": str(bag.path),
-        "output": str(out),
-        "format": "npz" if npz else bag.format,
-        "cloud_topic": topic,
-        "sor": params.to_dict(),
-        "backend": resolve_backend(params),
-        "points_in": pin,
-        "points_kept": pkept,
-        "kept_fraction": round(pkept / pin, 6) if pin else 0.0,
-        "ms_per_scan": round(float(np.mean([s["ms"] for s in scans])), 3) if scans else 0.0,
-        "scans": scans,
-    }
+    return _filter_report(bag.path, out, "npz" if npz else bag.format, topic, params, scans)
 
 
 def _filter_to_npz(
@@ -423,18 +398,7 @@ def _filter_to_npz(
             )
         for cloud in src.clouds(topic, keep_fields=False):
             frame = cloud.frame_id
-            t0 = time.perf_counter()
-            res = statistical_outlier_removal(cloud.points, params)
-            ms = (time.perf_counter() - t0) * 1e3
-            scans.append(
-                {
-                    "stamp_ns": cloud.stamp_ns,
-                    "points_in": res.valid,
-                    "points_kept": res.kept,
-                    "ms": round(ms, 3),
-                    "filtered": res.filtered,
-                }
-            )
+            res = _filter_scan(cloud, params, scans)
             kept_pts, removed_pts = cloud.points[res.keep], cloud.points[~res.keep]
             recorder.log_scan(cloud.stamp_ns, cloud.frame_id, kept_pts, removed_pts)
             arrays["stamps"].append(cloud.stamp_ns)
@@ -443,12 +407,42 @@ def _filter_to_npz(
             progress(len(scans), total)
         _save_filtered_npz(tmp_out, arrays, frame, params)
         recorder.close()
+    return _filter_report(src.path, out, "npz", topic, params, scans)
+
+
+def _filter_scan(cloud: Any, params: SorParams, scans: list[dict[str, Any]]) -> Any:
+    """SOR of one decoded cloud; its row (stamp, points in and kept, milliseconds) is appended
+    to ``scans``."""
+    t0 = time.perf_counter()
+    res = statistical_outlier_removal(cloud.points, params)
+    ms = (time.perf_counter() - t0) * 1e3
+    scans.append(
+        {
+            "stamp_ns": cloud.stamp_ns,
+            "points_in": res.valid,
+            "points_kept": res.kept,
+            "ms": round(ms, 3),
+            "filtered": res.filtered,
+        }
+    )
+    return res
+
+
+def _filter_report(
+    source: Path,
+    out: Path,
+    fmt: str,
+    topic: str,
+    params: SorParams,
+    scans: list[dict[str, Any]],
+) -> dict[str, Any]:
+    """The report of one ``filter`` run over ``scans`` (``_filter_scan``'s rows)."""
     pin = sum(s["points_in"] for s in scans)
     pkept = sum(s["points_kept"] for s in scans)
     return {
-        "input": str(src.path),
+        "input": str(source),
         "output": str(out),
-        "format": "npz",
+        "format": fmt,
         "cloud_topic": topic,
         "sor": params.to_dict(),
         "backend": resolve_backend(params),
