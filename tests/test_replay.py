@@ -205,6 +205,18 @@ def test_replay_of_the_mine_flight(mine_bag: Path, tmp_path: Path) -> None:
     assert again["trajectory"] == r["trajectory"]
 
 
+def test_replay_behind_the_safety_filter_says_so(mine_bag: Path, tmp_path: Path) -> None:
+    """--safety-filter on puts even a baseline behind the filter; the report names it, and the
+    flight still reaches its waypoints."""
+    out = tmp_path / "r.json"
+    args = ["replay", str(mine_bag), "--controller", "potential-field", "--json", str(out)]
+    res = CliRunner().invoke(cli, [*args, "--safety-filter", "on"])
+    assert res.exit_code == 0, res.output
+    r = json.loads(out.read_text())
+    assert r["controller"] == "potential-field behind the safety filter"
+    assert r["waypoints_reached"] == r["waypoints_total"] and r["collisions"] == 0
+
+
 def test_unfiltered_replay_sees_the_mist(mine_bag: Path, tmp_path: Path) -> None:
     out = tmp_path / "r.json"
     res = CliRunner().invoke(

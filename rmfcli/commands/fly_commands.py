@@ -577,10 +577,12 @@ def replay(
     spec = controller_spec(
         policy_path, controller, feature_overrides=overrides, safety_filter=safety_filter
     )
+    # The report names what flew: a controller behind the filter is another controller.
+    name = spec.name if spec.safety_filter is None else f"{spec.name} behind the safety filter"
     result = replay_to_outputs(
         bag,
         spec.make(),
-        spec.name,
+        name,
         features=spec.features,
         decision_hz=spec.decision_hz,
         sor=sor,
