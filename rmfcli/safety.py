@@ -177,17 +177,6 @@ class FilteredController:
         return self.safety(observation, self.controller(observation))
 
 
-def filtered(policy: Any) -> Any:
-    """``policy`` behind the safety filter its metadata names (``safety_filter``), or as it is
-    when it names none."""
-    settings = policy.metadata.get("safety_filter")
-    if settings is None:
-        return policy
-    return FilteredController(
-        policy, SafetyFilter(policy.features, SafetyParams.from_dict(settings))
-    )
-
-
 class SafetyFilterWrapper(gym.Wrapper[Any, Any, Any, Any]):
     """An environment whose actions pass the safety filter on the latest observation: what a
     policy that flies behind the filter trains in. The learner's replay buffer keeps its own

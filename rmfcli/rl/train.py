@@ -405,12 +405,11 @@ def train(
             policy_path = _export(model, cfg, env_cfg, stage, stage_dir / "policy.pt")
             evaluation: dict[str, Any] = {}
             if cfg.eval_episodes > 0:
-                from rmfcli.rl.policy_file import load_policy
-                from rmfcli.safety import filtered
+                from rmfcli.evaluate import TASKS, controller_spec
 
-                evaluation = evaluate(
-                    filtered(load_policy(policy_path)), env_cfg, cfg.eval_episodes, seed=cfg.seed
-                )
+                # The exported file, flown as every later flight flies it (its safety filter).
+                flown = controller_spec(policy_path, None, tasks=TASKS).make()
+                evaluation = evaluate(flown, env_cfg, cfg.eval_episodes, seed=cfg.seed)
             evaluation.update(
                 {
                     "stage": stage,
