@@ -9,8 +9,10 @@ code.
 from __future__ import annotations
 
 import functools
+import os
 import signal
 import sys
+import threading
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any, TypeVar
@@ -36,6 +38,23 @@ def _on_sigterm(signum: int, frame: object) -> None:
     # it is ignored (SIGKILL still stops the process at once).
     signal.signal(signal.SIGTERM, signal.SIG_IGN)
     raise Terminated
+
+
+def _redeliver_interrupts(unraisable: Any) -> None:
+    """``sys.unraisablehook``: an interrupt raised where Python cannot propagate it (a
+    ``__del__``, a weakref callback such as the one ``importlib`` runs at the end of every
+    import) would be printed as "Exception ignored" and lost, and the command would go on.
+    The signal is sent again instead, a moment later from another thread, so that its handler
+    runs back in the program rather than here (where it would be lost the same way)."""
+    if isinstance(unraisable.exc_value, Terminated):
+        signal.signal(signal.SIGTERM, _on_sigterm)
+        again = signal.SIGTERM
+    elif isinstance(unraisable.exc_value, KeyboardInterrupt):
+        again = signal.SIGINT
+    else:
+        sys.__unraisablehook__(unraisable)
+        return
+    threading.Timer(0.01, os.kill, (os.getpid(), again)).start()
 
 
 def fail(message: str, code: int = EXIT_USAGE) -> None:
@@ -146,6 +165,7 @@ def main() -> None:
     """Console entry point. SIGTERM (a ``kill``, a job scheduler, ``timeout``) is handled as
     Ctrl-C is: the command stops, removes what it had half written and exits with 143."""
     signal.signal(signal.SIGTERM, _on_sigterm)
+    sys.unraisablehook = _redeliver_interrupts
     cli(prog_name="rmfcli")
 
 

@@ -87,3 +87,37 @@ def test_sigterm_before_the_first_checkpoint_leaves_no_run_folder(tmp_path: Path
     proc.communicate(timeout=60)
     assert proc.returncode == 143
     assert not out.exists()
+
+
+SIGTERM_IN_A_FINALISER = """
+import os, signal, sys, time
+from rmfcli import cli
+
+@cli.cli.command("selfterm")
+@cli.user_errors
+def selfterm() -> None:
+    class Finalised:
+        def __del__(self) -> None:
+            os.kill(os.getpid(), signal.SIGTERM)
+            for _ in range(100_000):  # the handler runs here, where Python cannot raise
+                pass
+    Finalised()
+    time.sleep(30)
+    print("went on")
+
+sys.argv = ["rmfcli", "selfterm"]
+cli.main()
+"""
+
+
+def test_sigterm_inside_a_finaliser_still_stops_the_command() -> None:
+    # CI once caught SIGTERM in importlib's weakref callback: "Exception ignored", a traceback,
+    # and the training went on as if never told to stop.
+    t0 = time.monotonic()
+    res = subprocess.run(
+        [sys.executable, "-c", SIGTERM_IN_A_FINALISER], capture_output=True, text=True, timeout=60
+    )
+    assert res.returncode == 143, (res.stdout, res.stderr)
+    assert res.stderr == "rmfcli: error: terminated (SIGTERM)\n"
+    assert "went on" not in res.stdout
+    assert time.monotonic() - t0 < 25
