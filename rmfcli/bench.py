@@ -129,12 +129,15 @@ def bench_env(steps: int = 600) -> dict[str, Any]:
     """Environment steps/s, stage 4, os1-64, zero action with resets, per backend, and where
     the time of a step goes."""
     from rmfcli.sim.env import RmfEnv
+    from rmfcli.sim.sensors import SimulatedLidar
 
     out: dict[str, Any] = {}
     for backend in ("open3d", "pybullet"):
         env = RmfEnv(stage=4, lidar_backend=backend)
         parts = {"physics": 0.0, "lidar": 0.0, "features": 0.0}
-        physics, lidar, features = env._physics, env.lidar, env._features
+        sensor = env.sensor
+        assert isinstance(sensor, SimulatedLidar)
+        physics, lidar, features = env._physics, sensor.lidar, sensor.range_features
 
         def timed(
             name: str, fn: Callable[..., Any], parts: dict[str, float] = parts
@@ -150,7 +153,7 @@ def bench_env(steps: int = 600) -> dict[str, Any]:
         # Instance attributes shadow the methods for this benchmark only.
         physics.fly = timed("physics", physics.fly)  # type: ignore[method-assign]
         lidar.scan = timed("lidar", lidar.scan)  # type: ignore[method-assign]
-        env._features = timed("features", features)  # type: ignore[assignment]
+        sensor.range_features = timed("features", features)  # type: ignore[assignment]
         n = steps if backend == "open3d" else max(60, steps // 10)
         env.reset(seed=0)
         rng = np.random.default_rng(0)

@@ -150,15 +150,15 @@ def fly_episode(
     seed: int | None = None,
     recorder: Recorder | None = None,
     reference_path: npt.ArrayLike | None = None,
+    on_step: Callable[[int], None] | None = None,
 ) -> FlightResult:
     """Reset ``env`` and fly until it terminates or truncates.
 
-    ``env`` is an ``RmfEnv`` (unwrapped) or anything with its interface — ``reset``, ``step``
-    with the same ``info`` keys, ``lidar_points_body()``, ``features``, ``waypoints`` — such as
-    ``rmfcli.replay.ReplayEnv``. An env with a ``log_frame(recorder)`` method logs its own
-    extra data (a replay's recorded cloud) after each step. ``decision_ms`` is the controller's
-    time plus, where the env reports it in ``info["features_ms"]``, the feature extraction.
-    ``reference_path`` (P, 3), {w}, gives the path deviation figures.
+    ``env`` is an ``RmfEnv`` (unwrapped), whatever its sensor (a replay's is the recorded
+    scans). ``on_step(steps)`` runs after each step, for what the caller logs beside the
+    flight (a replay's recorded cloud). ``decision_ms`` is the controller's time plus the
+    feature extraction (``env.features_ms``). ``reference_path`` (P, 3), {w}, gives the
+    path deviation figures.
 
     A controller that raises, or returns anything but 3 finite numbers, ends the episode there
     (``FlightResult.error``, outcome ``error``); that action is not flown. Ctrl-C and SIGTERM
@@ -174,7 +174,6 @@ def fly_episode(
     steps = 0
     total_reward = 0.0
     collision_steps: list[int] = []
-    log_frame = getattr(env, "log_frame", None)
     error: str | None = None
     done = False
     while not done:
@@ -189,7 +188,7 @@ def fly_episode(
         steps += 1
         total_reward += reward
         done = terminated or truncated
-        decision_s += 1e-3 * float(info.get("features_ms", 0.0))
+        decision_s += 1e-3 * env.features_ms
         if info["collision"]:
             collision_steps.append(steps)
         positions.append(info["position"])
@@ -209,8 +208,8 @@ def fly_episode(
                 "speed": float(np.linalg.norm(info["velocity"])),
             },
         )
-        if log_frame is not None:
-            log_frame(recorder)
+        if on_step is not None:
+            on_step(steps)
     trajectory = np.asarray(positions)
     deviation = (
         polyline_distance(trajectory, reference_path) if reference_path is not None else None

@@ -21,6 +21,7 @@ from __future__ import annotations
 import contextlib
 import glob
 import json
+import math
 import os
 import shutil
 import tempfile
@@ -226,11 +227,23 @@ def write_json(path: PathLike, data: Any) -> None:
     write_text(path, json.dumps(data, indent=2) + "\n")
 
 
+def finite(data: Any) -> Any:
+    """``data`` with every infinity or NaN float, at any depth, as None (JSON has neither)."""
+    if isinstance(data, float) and not math.isfinite(data):
+        return None
+    if isinstance(data, dict):
+        return {k: finite(v) for k, v in data.items()}
+    if isinstance(data, list):
+        return [finite(v) for v in data]
+    return data
+
+
 __all__ = [
     "OutputError",
     "PendingOutput",
     "atomic_path",
     "check_distinct",
+    "finite",
     "same_file",
     "swapped_folder",
     "write_bytes",

@@ -92,7 +92,7 @@ def test_a_tilted_mount_moves_the_floor_in_the_scan() -> None:
     for tilt in (0.0, 10.0):
         env = RmfEnv(world=OPEN, randomisation=Randomisation(mount_tilt_max_deg=tilt))
         env.reset(seed=1)
-        ranges.append(env._ranges.copy())
+        ranges.append(env.sensor.ranges.copy())
         env.close()
     assert not np.array_equal(ranges[0], ranges[1])
 

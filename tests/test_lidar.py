@@ -100,7 +100,7 @@ def test_reshuffled_obstacles_never_leave_the_backends_disagreeing() -> None:
                 _, _, term, trunc, _ = env.step(np.zeros(3, dtype=np.float32))
                 if term or trunc:
                     env.reset()
-            a, b = (env._ranges for env in envs)
+            a, b = (env.sensor.ranges for env in envs)
             assert np.mean(np.isfinite(a) == np.isfinite(b)) >= 0.999
             both = np.isfinite(a) & np.isfinite(b)
             assert np.percentile(np.abs(a[both] - b[both]), 99) <= 0.005

@@ -99,6 +99,7 @@ class _StubEnv:
 
     waypoints = np.zeros((1, 3))
     features = np.zeros(24, dtype=np.float32)
+    features_ms = 0.0
 
     def __init__(self) -> None:
         self.flown: list[np.ndarray] = []

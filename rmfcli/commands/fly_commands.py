@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import contextlib
-import math
 from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -100,20 +99,9 @@ def parse_lidar_noise(text: str | None) -> LidarNoise:
 def _write_json(path: Path | None, data: Any) -> None:
     if path is None:
         return
-    from rmfcli.outputs import write_json
+    from rmfcli.outputs import finite, write_json
 
-    write_json(path, _finite(data))
-
-
-def _finite(data: Any) -> Any:
-    """JSON has no infinity or NaN: they become null."""
-    if isinstance(data, float) and not math.isfinite(data):
-        return None
-    if isinstance(data, dict):
-        return {k: _finite(v) for k, v in data.items()}
-    if isinstance(data, list):
-        return [_finite(v) for v in data]
-    return data
+    write_json(path, finite(data))
 
 
 def _console() -> Any:
@@ -504,6 +492,26 @@ def _print_evaluation(report: dict[str, Any]) -> None:
 @click.option(
     "--no-cache", is_flag=True, help="Recompute the SOR masks instead of reading the cache."
 )
+@click.option(
+    "--sensor",
+    type=click.Choice(["scans", "map"]),
+    default="scans",
+    show_default=True,
+    help="What the RMF senses: the recorded scans, or a simulated LiDAR in a map built from them.",
+)
+@click.option(
+    "--lidar-profile",
+    default=None,
+    help="The simulated LiDAR of --sensor map (default: the policy's).",
+)
+@click.option(
+    "--voxel",
+    "voxel_m",
+    type=float,
+    default=0.1,
+    show_default=True,
+    help="Voxel size of --sensor map's map, metres.",
+)
 @poses_option
 @reader_options
 @RECORD
@@ -530,6 +538,9 @@ def replay(
     elevation: tuple[float, float] | None,
     max_range: float | None,
     no_cache: bool,
+    sensor: str,
+    lidar_profile: str | None,
+    voxel_m: float,
     poses_mode: str,
     meta: Path | None,
     rate_hz: float | None,
@@ -577,17 +588,33 @@ def replay(
     spec = controller_spec(
         policy_path, controller, feature_overrides=overrides, safety_filter=safety_filter
     )
+    if lidar_profile is not None:
+        if sensor != "map":
+            raise click.BadParameter(
+                "only --sensor map simulates a LiDAR", param_hint="--lidar-profile"
+            )
+        from rmfcli.sim.lidar_profiles import get_profile
+
+        get_profile(lidar_profile)  # a one-line error naming the known profiles
+    from rmfcli.replay import ReplaySettings
+
+    settings = ReplaySettings(
+        sor=sor,
+        sync=sync,
+        waypoint_spacing_m=waypoint_spacing,
+        features=spec.features,
+        decision_hz=spec.decision_hz,
+        sensor=sensor,
+        lidar_profile=lidar_profile or spec.lidar_profile,
+        map_voxel_m=voxel_m,
+    )
     # The report names what flew: a controller behind the filter is another controller.
     name = spec.name if spec.safety_filter is None else f"{spec.name} behind the safety filter"
-    result = replay_to_outputs(
+    result = fly_replay(
         bag,
         spec.make(),
         name,
-        features=spec.features,
-        decision_hz=spec.decision_hz,
-        sor=sor,
-        sync=sync,
-        waypoint_spacing=waypoint_spacing,
+        settings,
         waypoint_file=waypoint_file,
         topics=(cloud_topic, pose_topic, path_topic),
         record_path=record_path,
@@ -604,79 +631,25 @@ def replay(
         click.echo(f"wrote {json_path}")
 
 
-def replay_to_outputs(
-    bag: Path | None,
-    controller: Any,
-    controller_name: str,
-    *,
-    features: Any,
-    decision_hz: int = 10,
-    sor: Any = None,
-    sync: str = "nearest-pose",
-    waypoint_spacing: float = 3.0,
-    waypoint_file: Path | None = None,
-    topics: tuple[str | None, str | None, str | None] = (None, None, None),
-    record_path: Path | None = None,
-    json_path: Path | None = None,
-    cloud_every: int | None = None,
-    use_cache: bool = True,
-    poses_mode: str = "recorded",
-    source_options: Any = None,
+def fly_replay(
+    bag: Path | None, controller: Any, controller_name: str, settings: Any, **kwargs: Any
 ) -> dict[str, Any]:
-    """Load, replay, write the recording and the JSON: shared by ``replay`` and ``demo``."""
-    from rmfcli.replay import (
-        ReplaySettings,
-        SorMasks,
-        load_recording,
-        run_replay,
-        sor_cache_file,
-    )
-    from rmfcli.viz.rerun_log import make_recorder
+    """``rmfcli.replay.replay`` with the bundled flight where no BAG is given and every
+    warning printed as it comes (``replay`` and ``demo``)."""
+    from rmfcli.replay import replay
 
-    settings = ReplaySettings(
-        sor=sor,
-        sync=sync,
-        waypoint_spacing_m=waypoint_spacing,
-        features=features,
-        decision_hz=decision_hz,
-    )
     if bag is None:
         from rmfcli.dataset import bundled_bag
 
         bag = bundled_bag(progress=lambda msg: click.echo(msg, err=True))
-    recording = load_recording(
+    return replay(
         bag,
-        cloud_topic=topics[0],
-        pose_topic=topics[1],
-        path_topic=topics[2],
-        poses_mode=poses_mode,
-        options=source_options,
+        controller,
+        settings,
+        controller_name=controller_name,
+        warn=lambda message: click.echo(f"rmfcli: warning: {message}", err=True),
+        **kwargs,
     )
-    for warning in recording.warnings:
-        click.echo(f"rmfcli: warning: {warning}", err=True)
-    masks = SorMasks(recording, sor, sor_cache_file(recording, sor) if use_cache else None)
-    kwargs: dict[str, Any] = {"cloud_every": cloud_every} if cloud_every else {}
-    recorder = make_recorder(record_path, application="rmfcli-replay", features=features, **kwargs)
-    ok = False
-    try:
-        result = run_replay(
-            recording,
-            controller,
-            settings,
-            waypoint_file=waypoint_file,
-            recorder=recorder,
-            masks=masks,
-            controller_name=controller_name,
-        )
-        ok = True
-    finally:
-        recorder.close(ok=ok)
-    masks.save()
-    _write_json(json_path, result)
-    # The recording's own warnings were printed before the flight; these are the replay's.
-    for warning in result["warnings"][len(recording.warnings) :]:
-        click.echo(f"rmfcli: warning: {warning}", err=True)
-    return result
 
 
 def default_controller(
@@ -759,4 +732,4 @@ def _print_replay(r: dict[str, Any]) -> None:
     con.print(table)
 
 
-__all__ = ["evaluate", "parse_lidar_noise", "replay", "replay_to_outputs"]
+__all__ = ["evaluate", "fly_replay", "parse_lidar_noise", "replay"]

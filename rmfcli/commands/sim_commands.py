@@ -35,11 +35,12 @@ def demo(policy_path: Path | None, record_path: Path) -> None:
     The same as `rmfcli replay --record demo.rrd`: the RMF flies its own dynamics against the
     recorded LiDAR scans, SOR-filtered (k 40, n 0.01), along the recorded planner path.
     """
-    from rmfcli.commands.fly_commands import _print_replay, default_controller, replay_to_outputs
+    from rmfcli.commands.fly_commands import _print_replay, default_controller, fly_replay
     from rmfcli.dataset import bundled_bag_path
     from rmfcli.evaluate import controller_spec
     from rmfcli.filtering import SorParams
     from rmfcli.outputs import check_distinct
+    from rmfcli.replay import ReplaySettings
 
     policy_path, controller = default_controller(policy_path, None)
     check_distinct(
@@ -51,15 +52,8 @@ def demo(policy_path: Path | None, record_path: Path) -> None:
         "replaying the bundled mine flight (the first run filters every scan: about a minute)",
         err=True,
     )
-    result = replay_to_outputs(
-        None,
-        spec.make(),
-        spec.name,
-        features=spec.features,
-        decision_hz=spec.decision_hz,
-        sor=SorParams(),
-        record_path=record_path,
-    )
+    settings = ReplaySettings(sor=SorParams(), features=spec.features, decision_hz=spec.decision_hz)
+    result = fly_replay(None, spec.make(), spec.name, settings, record_path=record_path)
     _print_replay(result)
     click.echo(f"wrote {record_path} — open it with: rerun {record_path}")
 

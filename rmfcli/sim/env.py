@@ -21,12 +21,14 @@ import numpy as np
 import numpy.typing as npt
 
 from rmfcli.errors import ConfigError
-from rmfcli.features import FeatureParams, RangeImageFeatures, odometry_features, tracking_error
+from rmfcli.features import FeatureParams, odometry_features, tracking_error
 from rmfcli.rewards import RewardParams, goal_reached, oa_reward, tracking_reward, with_stacks
+from rmfcli.sim import course
 from rmfcli.sim.lidar import BACKENDS, Lidar, LidarNoise
 from rmfcli.sim.lidar_profiles import get_profile
 from rmfcli.sim.physics import PhysicsWorld
 from rmfcli.sim.randomisation import NO_RANDOMISATION, EpisodeDraw, Randomisation
+from rmfcli.sim.sensors import Reading, Sensor, SimulatedLidar
 from rmfcli.sim.stages import (
     FLOOR_SIZE_M,
     LOW_GOAL_FRACTION,
@@ -39,13 +41,13 @@ from rmfcli.sim.stages import (
     random_spawn_goal,
 )
 from rmfcli.sim.vehicle import AccelerationController, VehicleParams
-from rmfcli.sim.world import GOAL_SPEED_MPS, WAYPOINT_RADIUS_M, World
+from rmfcli.sim.world import World
 
 Task = Literal["oa", "tracking"]
 
-# A world flight may take this many seconds per metre of waypoint path (at least the minimum).
-WORLD_TIME_PER_M_S = 3.0
-WORLD_MIN_TIME_S = 60.0
+# A world flight's time limit is ``rmfcli.sim.course.time_limit_s``.
+WORLD_TIME_PER_M_S = course.TIME_PER_M_S
+WORLD_MIN_TIME_S = course.MIN_TIME_S
 # Training episodes end when the RMF leaves the arena by this much, or climbs above this.
 OUT_OF_BOUNDS_MARGIN_M = 1.0
 MAX_TRAINING_Z_M = 8.0
@@ -73,6 +75,8 @@ class EnvConfig:
         privileged_expert: label every step with the action of the expert that knows the
             world (``rmfcli.sim.planner``), as ``info["expert_action"]`` — for training only;
             the observation never holds it.
+        time_limit_s: a world flight's time limit, seconds; None: 3 s per metre of its route,
+            at least 60 s (``rmfcli.sim.course``).
     """
 
     task: Task = "oa"
@@ -92,6 +96,7 @@ class EnvConfig:
     accel_limit_mps2: float = 1.0
     randomisation: Randomisation = field(default_factory=Randomisation)
     privileged_expert: bool = False
+    time_limit_s: float | None = None
 
     def __post_init__(self) -> None:
         if self.task not in ("oa", "tracking"):
@@ -119,6 +124,8 @@ class EnvConfig:
             raise ConfigError("episode_s and epoch_steps must be > 0")
         if self.spawn_jitter_m < 0:
             raise ConfigError(f"spawn jitter must be ≥ 0 m, got {self.spawn_jitter_m}")
+        if self.time_limit_s is not None and not self.time_limit_s > 0:
+            raise ConfigError(f"time limit must be > 0 s, got {self.time_limit_s}")
 
     @property
     def observation_size(self) -> int:
@@ -143,15 +150,19 @@ class EnvConfig:
 
 
 class RmfEnv(gym.Env[npt.NDArray[np.float32], npt.NDArray[np.float32]]):
-    """The RMF in a PyBullet world with a simulated LiDAR. See the module docstring.
+    """The RMF in a PyBullet world with a LiDAR. See the module docstring.
 
     Keyword arguments are the fields of ``EnvConfig`` (or pass ``config=``); ``world`` may also
-    be a ``World``.
+    be a ``World``. ``sensor`` replaces the simulated LiDAR of ``config`` with another
+    ``rmfcli.sim.sensors.Sensor`` (a replay's recorded scans); its ``s_pc`` layout must be
+    ``config.features``.
     """
 
     metadata: dict[str, Any] = {"render_modes": []}  # noqa: RUF012  (gymnasium declares it so)
 
-    def __init__(self, config: EnvConfig | None = None, **kwargs: Any) -> None:
+    def __init__(
+        self, config: EnvConfig | None = None, *, sensor: Sensor | None = None, **kwargs: Any
+    ) -> None:
         world_obj: World | None = None
         if isinstance(kwargs.get("world"), World):
             world_obj = kwargs.pop("world")
@@ -188,8 +199,18 @@ class RmfEnv(gym.Env[npt.NDArray[np.float32], npt.NDArray[np.float32]]):
         self._controller = AccelerationController(
             self.vehicle, accel_limit_mps2=cfg.accel_limit_mps2
         )
-        self.lidar = Lidar(cfg.lidar_profile, cfg.lidar_backend, cfg.lidar_noise)
-        self._features = RangeImageFeatures(self.lidar.directions_body, cfg.features)
+        if sensor is None:
+            sensor = SimulatedLidar(
+                cfg.lidar_profile, cfg.lidar_backend, cfg.lidar_noise, cfg.features
+            )
+        elif sensor.features != cfg.features:
+            raise ConfigError(
+                f"the sensor's s_pc layout {sensor.features} is not the environment's "
+                f"{cfg.features}"
+            )
+        self.sensor = sensor
+        # The simulated LiDAR itself, where there is one (benchmarks time its casting).
+        self.lidar: Lidar | None = sensor.lidar if isinstance(sensor, SimulatedLidar) else None
         self._substeps = cfg.physics_hz // cfg.decision_hz
         self.decision_dt_s = 1.0 / cfg.decision_hz
 
@@ -212,8 +233,7 @@ class RmfEnv(gym.Env[npt.NDArray[np.float32], npt.NDArray[np.float32]]):
         self._previous_waypoint = np.zeros(3)
         self._elapsed_steps = 0
         self._max_steps = 1
-        self._ranges = np.zeros(self.lidar.profile.rays, dtype=np.float32)
-        self._s_pc = np.zeros(cfg.features.size, dtype=np.float32)
+        self._reading = Reading(np.zeros(cfg.features.size, dtype=np.float32), np.inf)
         self._draw: EpisodeDraw = NO_RANDOMISATION
         self._previous_action = (0.0, 0.0, 0.0)
         self._grid: Any = None  # the privileged expert's passage grid of the current world
@@ -223,7 +243,7 @@ class RmfEnv(gym.Env[npt.NDArray[np.float32], npt.NDArray[np.float32]]):
     def _set_world(self, world: World) -> None:
         """The one place obstacles change: physics and LiDAR always get the same record."""
         self._physics.set_world(world)
-        self.lidar.set_world(world)
+        self.sensor.set_world(world)
         self.world = world
         if self._fixed_world is not None or self._confined:
             lo, hi = world.extent()
@@ -256,9 +276,7 @@ class RmfEnv(gym.Env[npt.NDArray[np.float32], npt.NDArray[np.float32]]):
             if cfg.spawn_jitter_m > 0:
                 spawn = spawn + rng.uniform(-cfg.spawn_jitter_m, cfg.spawn_jitter_m, 3)
             self._waypoints = self._fixed_world.waypoint_array()
-            path = np.concatenate([spawn[None], self._waypoints])
-            length = float(np.linalg.norm(np.diff(path, axis=0), axis=1).sum())
-            time_limit_s = max(WORLD_MIN_TIME_S, WORLD_TIME_PER_M_S * length)
+            time_limit_s = cfg.time_limit_s or course.time_limit_s(spawn, self._waypoints)
         else:
             # A seed makes the episode reproducible, so it also draws the layout anew.
             if (
@@ -294,8 +312,9 @@ class RmfEnv(gym.Env[npt.NDArray[np.float32], npt.NDArray[np.float32]]):
             from rmfcli.sim.planner import PrivilegedExpert
 
             self._expert = PrivilegedExpert(self._grid, self._waypoints)
+        self.sensor.reset()
         state = self._physics.state()
-        self._scan(state.position, state.rotation_world_body)
+        self._sense(state.position, state.rotation_world_body)
         return self._observation(state.position, state.velocity), self._info(state, False, False)
 
     def step(
@@ -309,31 +328,33 @@ class RmfEnv(gym.Env[npt.NDArray[np.float32], npt.NDArray[np.float32]]):
         force = draw.force
         # A delayed command: the previous one is held for the first part of the period.
         held = min(draw.latency_substeps, self._substeps)
-        collision = held > 0 and physics.fly(self._controller, self._previous_action, held, force)
-        if not collision:
-            collision = physics.fly(self._controller, accel_cmd, self._substeps - held, force)
+        contact = held > 0 and physics.fly(self._controller, self._previous_action, held, force)
+        if not contact:
+            contact = physics.fly(self._controller, accel_cmd, self._substeps - held, force)
         self._previous_action = accel_cmd
         draw.wander(self.np_random)
         state = physics.state()
         if self.world is not None and self.world.floor_size is not None and state.position[2] < 0.0:
-            collision = True
+            contact = True
         # An episode that leaves the arena (a training stage) or the world's extent can only
         # drift further; it ends as a failure — with the collision penalty, so returns stay
         # bounded — instead of flying on to the time limit.
-        out_of_bounds = not collision and self._out_of_bounds(state.position)
-        self._scan(state.position, state.rotation_world_body)
+        out_of_bounds = not contact and self._out_of_bounds(state.position)
         self._elapsed_steps += 1
         self._steps_since_shuffle += 1
+        self._sense(state.position, state.rotation_world_body)
+        # A contact ends the episode; a would-be collision (a recorded point too near, where
+        # nothing physical is) is penalised and counted, and the flight goes on.
+        collision = contact or self._reading.would_collide
 
         reached = near = False
         goal_error = self.goal - state.position
         is_last = self._waypoint_index == len(self._waypoints) - 1
         if self._fixed_world is not None:
-            near = float(np.linalg.norm(goal_error)) < WAYPOINT_RADIUS_M
-            if near and is_last:
-                reached = float(np.linalg.norm(state.velocity)) < GOAL_SPEED_MPS
+            near = course.near(self.goal, state.position)
+            reached = near and is_last and course.at_rest(state.velocity)
         elif not is_last:  # a confined-stage route: its waypoints are passed as a world's are
-            near = float(np.linalg.norm(goal_error)) < WAYPOINT_RADIUS_M
+            near = course.near(self.goal, state.position)
         else:
             p = self.reward_params
             reached = goal_reached(goal_error, state.velocity, p.delta_r_m, p.delta_v_mps)
@@ -341,7 +362,7 @@ class RmfEnv(gym.Env[npt.NDArray[np.float32], npt.NDArray[np.float32]]):
         if self.config.task == "oa":
             reward = oa_reward(
                 s_odom,
-                self._s_pc,
+                self._reading.s_pc,
                 a,
                 reached=reached,
                 collision=collision or out_of_bounds,
@@ -357,10 +378,10 @@ class RmfEnv(gym.Env[npt.NDArray[np.float32], npt.NDArray[np.float32]]):
                 collision=collision or out_of_bounds,
                 params=self.reward_params,
             )
-        if not is_last and near and not collision:
+        if not is_last and near and not contact:
             self._previous_waypoint = self.goal.copy()
             self._waypoint_index += 1
-        terminated = collision or reached or out_of_bounds
+        terminated = contact or reached or out_of_bounds
         truncated = not terminated and self._elapsed_steps >= self._max_steps
         obs = self._observation(state.position, state.velocity)
         info = self._info(state, collision, reached)
@@ -394,23 +415,23 @@ class RmfEnv(gym.Env[npt.NDArray[np.float32], npt.NDArray[np.float32]]):
 
     def close(self) -> None:
         self._physics.close()
-        self.lidar.close()
+        self.sensor.close()
 
     # ------------------------------------------------------------------------------ pieces
-    def _scan(self, position: npt.NDArray[np.float64], rotation: npt.NDArray[np.float64]) -> None:
+    def _sense(self, position: npt.NDArray[np.float64], rotation: npt.NDArray[np.float64]) -> None:
         draw = self._draw
         if draw is not NO_RANDOMISATION:  # the LiDAR where its (mis-)mounting puts it
             position = position + rotation @ draw.lidar_offset_body_m
             rotation = rotation @ draw.R_body_lidar
-        self._ranges = self.lidar.scan(position, rotation, self.np_random)
-        self._s_pc = self._features(self._ranges)
+        time_s = self._elapsed_steps * self.decision_dt_s
+        self._reading = self.sensor.sense(position, rotation, time_s, self.np_random)
 
     def _observation(
         self, position: npt.NDArray[np.float64], velocity: npt.NDArray[np.float64]
     ) -> npt.NDArray[np.float32]:
         s_odom = odometry_features(self.goal, position, velocity)
         if self.config.task == "oa":
-            return np.concatenate([s_odom, self._s_pc]).astype(np.float32)
+            return np.concatenate([s_odom, self._reading.s_pc]).astype(np.float32)
         s_te = tracking_error(position, self._previous_waypoint, self.goal)
         return np.concatenate([s_odom, [s_te]]).astype(np.float32)
 
@@ -423,18 +444,24 @@ class RmfEnv(gym.Env[npt.NDArray[np.float32], npt.NDArray[np.float32]]):
             "collision": bool(collision),
             "reached": bool(reached),
             "is_success": bool(reached),
-            # Misses are inf, so the plain minimum is inf when nothing returned.
-            "min_distance": float(self._ranges.min()),
+            "min_distance": self._reading.min_distance_m,  # inf when nothing returned
             "waypoint_index": int(self._waypoint_index),
             "waypoints_reached": int(self._waypoint_index + (1 if reached else 0)),
             "time_s": self._elapsed_steps * self.decision_dt_s,
+            **self._reading.info,
         }
 
     def lidar_points_body(self) -> npt.NDArray[np.float32]:
         """(H, 3) float32 hit points of the latest scan, metres, {b}."""
-        return self.lidar.points_body(self._ranges)
+        return self.sensor.points_lidar()
+
+    @property
+    def features_ms(self) -> float:
+        """Milliseconds the latest scan took to become ``s_pc`` (kept out of ``info``, which
+        must be the same for the same seed and actions)."""
+        return self._reading.features_ms
 
     @property
     def features(self) -> npt.NDArray[np.float32]:
         """``s_pc`` of the latest scan, (N·K,) metres (also present in obstacle-avoidance obs)."""
-        return self._s_pc.copy()
+        return self._reading.s_pc.copy()
