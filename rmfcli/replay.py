@@ -54,7 +54,7 @@ from rmfcli.features import FeatureParams, pointcloud_features
 from rmfcli.filtering import SorParams
 from rmfcli.recording import Recording, load_recording
 from rmfcli.sim.env import EnvConfig, RmfEnv
-from rmfcli.sim.sensors import Reading
+from rmfcli.sim.sensors import Reading, SimulatedLidar
 from rmfcli.sim.world import World
 from rmfcli.sor_cache import (
     SorMasks,
@@ -593,7 +593,12 @@ def _map_env(
     )
     solid = MeshSolid(mesh.vertices, mesh.triangles, name=f"map of {Path(recording.source).name}")
     world = replay_world(recording, waypoints, obstacles=(solid,))
-    env = RmfEnv(replay_config(settings), world=world)
+    config = replay_config(settings)
+    # One flight alone on the machine: its ray casting may use every core.
+    lidar = SimulatedLidar(
+        config.lidar_profile, config.lidar_backend, config.lidar_noise, config.features, threads=0
+    )
+    env = RmfEnv(config, sensor=lidar, world=world)
     warnings = []
     if recording.static:
         warnings.append(

@@ -160,3 +160,37 @@ def test_a_would_be_collision_is_counted_and_the_flight_goes_on() -> None:
         assert collisions == steps == 5 and truncated and not terminated
     finally:
         env.close()
+
+
+def test_map_mode_flies_a_simulated_lidar_in_the_recordings_map(
+    mine_bag: Path, tmp_path: Path
+) -> None:
+    from click.testing import CliRunner
+
+    from rmfcli.cli import cli
+
+    out = tmp_path / "map.json"
+    args = ["replay", str(mine_bag), "--controller", "potential-field", "--sensor", "map",
+            "--lidar-profile", "os0-64", "--json", str(out)]  # fmt: skip
+    res = CliRunner().invoke(cli, args)
+    assert res.exit_code == 0, res.output
+    r = __import__("json").loads(out.read_text())
+    assert r["sensor"] == "map" and r["map"]["lidar_profile"] == "os0-64"
+    assert r["waypoints_reached"] == r["waypoints_total"] >= 1 and r["collisions"] == 0
+    assert r["min_clearance"] > 0.5  # the mine's passages are 5 m wide
+    assert r["fidelity"]["scans"] == 30 and r["fidelity"]["share_within_voxel"] > 0.9
+    assert "collisions with the map" in res.output
+
+
+def test_a_lidar_profile_needs_map_mode_and_a_known_name(mine_bag: Path) -> None:
+    from click.testing import CliRunner
+
+    from rmfcli.cli import cli
+
+    base = ["replay", str(mine_bag), "--controller", "potential-field"]
+    res = CliRunner().invoke(cli, [*base, "--lidar-profile", "os0-64"])
+    assert res.exit_code == 2 and "only --sensor map" in res.output
+    res = CliRunner().invoke(cli, [*base, "--sensor", "map", "--lidar-profile", "hdl-999"])
+    assert res.exit_code == 2 and "hdl-999" in res.output and "Traceback" not in res.output
+    res = CliRunner().invoke(cli, [*base, "--sensor", "map", "--voxel", "0"])
+    assert res.exit_code == 2 and "--voxel" in res.output

@@ -57,7 +57,9 @@ class StaticBodies:
             for body in self.body_ids:
                 pb.removeBody(body, physicsClientId=cid)
         self._holds_mesh = has_mesh
-        obstacles: list[Obstacle] = list(world.obstacles)
+        obstacles: list[Obstacle] = []
+        for o in world.obstacles:
+            obstacles.extend(mesh_parts(o) if isinstance(o, MeshSolid) else [o])
         if world.floor_size is not None:
             obstacles.append(floor_box(world.floor_size))
         self.body_ids = [self._create(o) for o in obstacles]
@@ -130,6 +132,31 @@ class StaticBodies:
             physicsClientId=self._client,
         )
         return int(body)
+
+
+# PyBullet's command buffers take at most 131,072 vertices and 524,288 indices a shape
+# (SharedMemoryPublic.h: B3_MAX_NUM_VERTICES, B3_MAX_NUM_INDICES); a map of a recording has
+# more. A part of this many triangles stays under both (three vertices a triangle at worst).
+MESH_PART_TRIANGLES = 40_000
+
+
+def mesh_parts(mesh: MeshSolid) -> list[MeshSolid]:
+    """``mesh`` as pieces PyBullet takes, each its own static trimesh (the same surface: a
+    contact with any piece is a contact with the mesh)."""
+    if len(mesh.triangles) <= MESH_PART_TRIANGLES:
+        return [mesh]
+    parts = []
+    for start in range(0, len(mesh.triangles), MESH_PART_TRIANGLES):
+        tris = mesh.triangles[start : start + MESH_PART_TRIANGLES]
+        used, local = np.unique(tris, return_inverse=True)
+        parts.append(
+            MeshSolid(
+                mesh.vertices[used],
+                local.reshape(-1, 3).astype(np.int32),
+                name=f"{mesh.name}[{start}:]",
+            )
+        )
+    return parts
 
 
 @dataclass

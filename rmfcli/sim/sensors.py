@@ -92,6 +92,8 @@ class SimulatedLidar:
         backend: ``open3d`` or ``pybullet``.
         noise: range noise, dropout and mist.
         features: the ``s_pc`` layout.
+        threads: ray-casting threads; 1 where processes run side by side (training's
+            environments), 0 (every core) for one flight alone (a replay in a map).
     """
 
     def __init__(
@@ -100,8 +102,9 @@ class SimulatedLidar:
         backend: str,
         noise: LidarNoise,
         features: FeatureParams,
+        threads: int = 1,
     ) -> None:
-        self.lidar = Lidar(profile, backend, noise)
+        self.lidar = Lidar(profile, backend, noise, threads=threads)
         self._features = features
         self.range_features = RangeImageFeatures(self.lidar.directions_body, features)
         self.ranges = np.zeros(self.lidar.profile.rays, dtype=np.float32)
