@@ -3,7 +3,8 @@ KISS-ICP odometry (speed against real time, accuracy against the recorded poses)
 
 Packet decoding needs real packets: the VLP-16 recording in ``../shared/data/real`` (the row
 says so where it is absent). Odometry runs on the bundled synthetic mine flight (puck-lite,
-28,800 points a scan, 10 Hz) and on the same generator with 0.3 m wall relief.
+28,800 points a scan, 10 Hz; walls with 0.3 m of metre-scale relief) and over a 120 s flight
+of the same generator (more than two laps of its route, where drift would accumulate).
 """
 
 from __future__ import annotations
@@ -64,7 +65,7 @@ def _odometry_run(bag_path: Path) -> dict[str, Any]:
 
 
 def bench_odometry(quick: bool = False) -> dict[str, Any]:
-    """KISS-ICP over the bundled flight (its own poses are the truth) and a rough-walled one."""
+    """KISS-ICP over the bundled flight (its own poses are the truth) and a 120 s one."""
     import tempfile
 
     from rmfcli.dataset import MineConfig, bundled_bag, generate_mine_bag
@@ -72,8 +73,8 @@ def bench_odometry(quick: bool = False) -> dict[str, Any]:
     out: dict[str, Any] = {"bundled": _odometry_run(bundled_bag())}
     if not quick:
         with tempfile.TemporaryDirectory() as tmp:
-            rough = generate_mine_bag(Path(tmp) / "rough.bag", MineConfig(roughness_m=0.3))
-            out["rough"] = _odometry_run(rough)
+            long = generate_mine_bag(Path(tmp) / "long.bag", MineConfig(duration_s=120.0))
+            out["long"] = _odometry_run(long)
     return out
 
 
@@ -97,13 +98,13 @@ def run_sources_benchmarks(quick: bool = False) -> dict[str, Any]:
         f"| KISS-ICP {kiss_icp_version()}, puck-lite scans ({b['points_per_scan']:,.0f} points), "
         f"bundled mine flight | {b['ms_per_scan']:.1f} ms a scan, ×{b['x_real_time']:.1f} real "
         "time | ≥ 5× real time |",
-        f"| KISS-ICP ATE, bundled mine flight ({b['scans']} scans, 6 cm wall relief) | "
+        f"| KISS-ICP ATE, bundled mine flight ({b['scans']} scans) | "
         f"{b['ate_m']:.2f} m RMSE | ≤ 0.2 m |",
     ]
-    if "rough" in odo:
-        r = odo["rough"]
+    if "long" in odo:
+        r = odo["long"]
         rows.append(
-            f"| KISS-ICP ATE, the same generator with 0.3 m wall relief ({r['scans']} scans) | "
+            f"| KISS-ICP ATE, a 120 s flight of the same generator ({r['scans']} scans) | "
             f"{r['ate_m']:.2f} m RMSE (×{r['x_real_time']:.1f} real time) | |"
         )
     return {"packet_decode": dec, "odometry": odo, "rows": rows}

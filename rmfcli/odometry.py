@@ -10,8 +10,8 @@ scan, so ``T_world_body(i) = T_body_sensor · T_s0_s(i) · T_body_sensor⁻¹``.
 20 points a voxel, adaptive threshold), with deskewing off. They met 7 mm / 0.23° on the real
 indoor pair and 1.2 cm / 0.05° on the Ouster capture; deskewing, which needs per-point times
 that not every recording has, moved the Ouster's third frame 11 cm off its poses file.
-Measured in docs/benchmarks.md, where the synthetic mine flight's too-planar walls are the
-exception (docs/data.md).
+Measured in docs/benchmarks.md, on the real recordings and the synthetic mine flight, whose
+walls carry metre-scale relief for this reason (docs/data.md).
 """
 
 from __future__ import annotations

@@ -52,6 +52,7 @@ import numpy.typing as npt
 from rmfcli.errors import ConfigError
 from rmfcli.features import FeatureParams, pointcloud_features
 from rmfcli.filtering import SorParams
+from rmfcli.polyline import waypoints_along as _waypoints_along
 from rmfcli.recording import Recording, load_recording
 from rmfcli.sim.env import EnvConfig, RmfEnv
 from rmfcli.sim.sensors import Reading, SimulatedLidar
@@ -133,33 +134,16 @@ def read_waypoint_file(path: str | Path) -> FloatArray:
 
 
 def waypoints_along(polyline: npt.ArrayLike, spacing_m: float) -> FloatArray:
-    """Points every ``spacing_m`` of arc length along ``polyline`` after its start, its end last.
-
-    Args:
-        polyline: (P, 3) metres.
-
-    Returns:
-        (W, 3) metres, 1 ≤ W ≤ ``MAX_WAYPOINTS``.
+    """Points every ``spacing_m`` of arc length along ``polyline`` after its start, its end
+    last (``rmfcli.polyline.waypoints_along``), at most ``MAX_WAYPOINTS``.
 
     Raises:
         ConfigError: a spacing that is not a positive finite number, or one that would give
             more than ``MAX_WAYPOINTS`` waypoints along this polyline.
     """
-    if not (spacing_m > 0 and math.isfinite(spacing_m)):
-        raise ConfigError(f"--waypoint-spacing must be a finite number > 0 m, got {spacing_m}")
-    line = np.asarray(polyline, dtype=np.float64).reshape(-1, 3)
-    seg = np.linalg.norm(np.diff(line, axis=0), axis=1)
-    s = np.concatenate([[0.0], np.cumsum(seg)])
-    total = float(s[-1])
-    # A last interval shorter than half the spacing is merged into the one before it.
-    count = max(0, math.floor((total - 0.5 * spacing_m) / spacing_m + 1e-9))
-    if count + 1 > MAX_WAYPOINTS:
-        raise ConfigError(
-            f"--waypoint-spacing {spacing_m:g} m gives {count + 1:,} waypoints along this "
-            f"{total:,.0f} m path, more than {MAX_WAYPOINTS:,}; choose a larger spacing"
-        )
-    q = np.append(spacing_m * np.arange(1, count + 1), total)
-    return np.stack([np.interp(q, s, line[:, k]) for k in range(3)], axis=1)
+    return _waypoints_along(
+        polyline, spacing_m, max_waypoints=MAX_WAYPOINTS, name="--waypoint-spacing"
+    )
 
 
 # -- the replay's settings -------------------------------------------------------------------

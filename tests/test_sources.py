@@ -134,12 +134,12 @@ def rough_mine(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
     """A 12 s synthetic mine flight without its planner path, and the same bag with its
     odometry and moving tf removed (only the LiDAR and its static mounting left).
 
-    The walls have 0.3 m of relief: the bundled flight's 6 cm relief is too planar for
-    point-to-point odometry (docs/data.md), and this test is about the replay, not that."""
+    The generator's walls carry 0.3 m of metre-scale relief, which point-to-point odometry
+    registers (docs/data.md)."""
     from rmfcli.dataset import MineConfig, generate_mine_bag
 
     folder = tmp_path_factory.mktemp("rough")
-    full = generate_mine_bag(folder / "full.bag", MineConfig(duration_s=12.0, roughness_m=0.3))
+    full = generate_mine_bag(folder / "full.bag", MineConfig(duration_s=12.0))
     keep = {"/velodyne_points", "/tf", "/tf_static", "/odometry", "/rmfcli/dataset_info"}
     paths = []
     for name, topics in (("recorded", keep), ("lidar-only", keep - {"/tf", "/odometry"})):

@@ -43,7 +43,7 @@ MAX_SOR_N = 100.0
 MAX_SECTORS = 360
 MAX_STACKS = 90
 MAX_FEATURE_RANGE_M = 1_000.0
-# The synthetic mine's route takes about 30 s; longer flies the whole route.
+# The synthetic mine's route is a lap of about 146 s; a longer flight flies it again.
 MAX_DURATION_S = 3_600.0
 # LiDAR corruption (--lidar-noise): a range error above 1 m or returns from beyond 100 m are
 # no sensor's.
@@ -210,7 +210,7 @@ LIMITS: list[tuple[str, str, click.IntRange | click.FloatRange, str]] = [
     ("--stacks (features, replay)", "", STACKS, "1° stacks over ±45°"),
     ("--elevation (features, replay)", "°", ELEVATION_DEG, "MIN < MAX"),
     ("--max-range (features, replay)", "m", FEATURE_RANGE_M, "no LiDAR reaches farther"),
-    ("--duration (dataset mine)", "s", DURATION_S, "the route is ~30 s; more flies all of it"),
+    ("--duration (dataset mine)", "s", DURATION_S, "a lap is ~146 s; longer flies more laps"),
     ("--lidar-noise range= (evaluate, train)", "m", NOISE_LIMITS["range"][1], "std. dev."),
     ("--lidar-noise dropout=, mist=", "", NOISE_LIMITS["dropout"][1], "probabilities"),
     ("--lidar-noise mist-range=", "m", NOISE_LIMITS["mist-range"][1], ""),

@@ -6,25 +6,17 @@ else ``~/.cache/rmfcli/datasets`` — or wherever ``RMFCLI_DATA_DIR`` points.
 
 from __future__ import annotations
 
-import os
 from collections.abc import Callable
 from pathlib import Path
 
+from rmfcli.cache import cache_dir
 from rmfcli.dataset.mine import MineConfig, generate_mine_bag
+from rmfcli.sor_cache import prefilter
 
 # Bump when the generator changes what it writes, so stale caches are not used.
-DATASET_VERSION = 1
-
-
-def cache_dir() -> Path:
-    """Where the generated dataset lives."""
-    env = os.environ.get("RMFCLI_DATA_DIR")
-    if env:
-        return Path(env)
-    repo_datasets = Path(__file__).resolve().parents[2] / "datasets"
-    if repo_datasets.is_dir():
-        return repo_datasets / "cache"
-    return Path.home() / ".cache" / "rmfcli" / "datasets"
+# 2: walls with 0.3 m of metre-scale relief (KISS-ICP registers them), scans cast by
+# sim/lidar.py's Lidar, the route a closed lap flown again for a longer --duration.
+DATASET_VERSION = 2
 
 
 def bundled_bag_path(seed: int = 0) -> Path:
@@ -47,25 +39,6 @@ def bundled_bag(
         progress("filtering its scans once (SOR k 40, n 0.01); replays reuse the result …")
     prefilter(path)
     return path
-
-
-def prefilter(path: Path) -> None:
-    """Compute the default SOR masks of every scan of ``path`` into the replay's cache.
-
-    The bundled flight is generated once and replayed often (the demo, the benchmark): doing
-    its default filtering at generation time, as a recording pipeline would store a filtered
-    topic, lets every replay of it run from filtered scans. Other settings, or other bags, are
-    filtered on first use by the replay itself.
-    """
-    from rmfcli.filtering import SorParams
-    from rmfcli.replay import SorMasks, load_recording, sor_cache_file
-
-    recording = load_recording(path)
-    sor = SorParams()
-    masks = SorMasks(recording, sor, sor_cache_file(recording, sor))
-    for index in range(len(recording.clouds)):
-        masks(index)
-    masks.save()
 
 
 __all__ = [

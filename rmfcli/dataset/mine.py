@@ -2,9 +2,16 @@
 
 No public recording of a flying robot with LiDAR and pose is small enough to ship, so this
 builds one that looks like the thesis' (§7.3): a room-and-pillar mine (wide rooms between
-square pillars, passages, rough walls, floor and ceiling), a scout flying ≈ 1 m/s along a
-planner path through it, puck-lite scans (16 × 1800 rays, ±15°) at 10 Hz, and mist: clusters of
-spurious returns in the air, the noise SOR exists for. Everything is deterministic per seed.
+square pillars, passages, walls with the metre-scale relief of blasted rock, a rough floor and
+ceiling), a scout flying ≈ 1 m/s along a planner path through it — a closed lap, flown again as
+often as the duration asks — puck-lite scans (16 × 1800 rays, ±15°) at 10 Hz, and mist:
+clusters of spurious returns in the air, the noise SOR exists for. Everything is deterministic
+per seed.
+
+The walls are cast by the simulator's LiDAR (``sim/lidar.py``'s ``Lidar`` over the mine's mesh
+as a ``World``); this module adds only what is the mine's own: mist and stray returns,
+intensity, and the Velodyne ``ring`` and ``time`` fields. The bag is written as the messages
+are made, one scan at a time, so a flight of any length takes the memory of a few scans.
 
 Topics: ``/velodyne_points`` (sensor_msgs/PointCloud2, Velodyne layout x y z intensity ring
 time, point_step 22), ``/tf`` (world → base_link, 50 Hz), ``/tf_static`` (base_link →
@@ -25,9 +32,12 @@ from typing import Any, NamedTuple
 
 import numpy as np
 import numpy.typing as npt
+from numpy.lib.stride_tricks import sliding_window_view
 
 from rmfcli.errors import ConfigError
 from rmfcli.geometry import make_transform, quaternion_from_euler, quaternion_to_matrix
+from rmfcli.polyline import length_m, points_at, resample
+from rmfcli.sim.world import MeshSolid, World
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -39,6 +49,11 @@ INFO = (
     "(seed {seed}); not a real recording. Geometry, mist and noise are made up to resemble the "
     "thesis' mine dataset (§7.3)."
 )
+# The walls' metre-scale relief (MineConfig.relief_m, relief_scale_m): KISS-ICP registers the
+# bundled flight to 0.076 m ATE with it (0.065–0.096 m on seeds 1–3), 0.35 m without it
+# (docs/data.md). Broader bulges did worse (σ 0.75 m: 0.11–0.13 m ATE, σ 1.5 m: 0.28 m).
+RELIEF_M = 0.3
+RELIEF_SCALE_M = 0.5
 
 
 @dataclass(frozen=True)
@@ -51,10 +66,17 @@ class MineConfig:
         pillar_m: pillar side, metres.
         entry_m: width of the passages (rooms) between pillars, metres.
         height_m: floor to ceiling, metres.
-        roughness_m: standard deviation of the wall, floor and ceiling relief, metres.
+        roughness_m: standard deviation of the fine relief (half-metre bumps) of the walls and
+            floor, twice that on the ceiling, metres.
+        relief_m: standard deviation of the metre-scale relief of the walls and pillars (a
+            third of it on the floor and ceiling), metres: the rock's bulges and hollows, what
+            scan registration along a passage locks onto (docs/data.md).
+        relief_scale_m: the size of those bulges (the σ of the Gaussian that smooths them),
+            metres.
         speed_mps: cruise speed along the path.
         altitude_m: flight height above the floor.
-        duration_s: seconds of flight (10 Hz scans); None flies the whole route.
+        duration_s: seconds of flight (10 Hz scans); None flies one lap of the route. A flight
+            longer than a lap flies the route again, lap after lap.
         mist_clusters: number of mist clouds along the route.
         mist_return_prob: chance that a ray through a mist cloud returns from inside it.
         stray_return_prob: chance of an isolated spurious return anywhere along a ray.
@@ -68,6 +90,8 @@ class MineConfig:
     entry_m: float = 5.0
     height_m: float = 4.5
     roughness_m: float = 0.06
+    relief_m: float = RELIEF_M
+    relief_scale_m: float = RELIEF_SCALE_M
     speed_mps: float = 1.0
     altitude_m: float = 1.8
     duration_s: float | None = 30.0
@@ -77,10 +101,28 @@ class MineConfig:
     range_noise_m: float = 0.01
 
     def __post_init__(self) -> None:
-        if self.duration_s is not None and not self.duration_s > 0:
-            raise ConfigError(f"--duration must be positive, got {self.duration_s}")
+        if self.duration_s is not None and not (
+            self.duration_s > 0 and math.isfinite(self.duration_s)
+        ):
+            raise ConfigError(
+                f"--duration must be a positive number of seconds, got {self.duration_s}"
+            )
         if self.pillars_x < 1 or self.pillars_y < 1 or self.pillar_m <= 0 or self.entry_m <= 1:
             raise ConfigError("the mine needs ≥ 1 pillar each way, pillars > 0 m and entries > 1 m")
+        if self.roughness_m < 0 or self.relief_m < 0 or not self.relief_scale_m > 0:
+            raise ConfigError(
+                "the mine's roughness and relief must be ≥ 0 m and the relief's scale > 0 m"
+            )
+        # Three standard deviations of rock into a passage must leave half a metre each side
+        # of the route, or the recorded flight would pass through rock.
+        if 3.0 * (self.relief_m + self.roughness_m) > self.entry_m / 2 - 0.5:
+            raise ConfigError(
+                f"wall relief {self.relief_m:g} m + roughness {self.roughness_m:g} m is too "
+                f"much for {self.entry_m:g} m entries: 3 × their sum must stay under "
+                f"{self.entry_m / 2 - 0.5:g} m"
+            )
+        if self.speed_mps <= 0 or not 0 < self.altitude_m < self.height_m:
+            raise ConfigError("the scout needs a speed > 0 m/s and an altitude inside the mine")
 
     @property
     def pitch_m(self) -> float:
@@ -100,6 +142,19 @@ class MineConfig:
 # -- geometry ----------------------------------------------------------------------------------
 
 
+def _bulges(shape: tuple[int, int], sigma_cells: float, rng: np.random.Generator) -> FloatArray:
+    """A smooth random field of unit standard deviation on a grid: white noise convolved with
+    a Gaussian of ``sigma_cells``, the kernel scaled to unit energy so the variance stays 1."""
+    r = max(1, math.ceil(3.0 * sigma_cells))
+    k = np.exp(-0.5 * (np.arange(-r, r + 1) / sigma_cells) ** 2)
+    k /= np.sqrt(np.sum(k * k))
+    # Noise on a margin of r cells so that the valid convolution covers the whole grid.
+    white = rng.normal(0.0, 1.0, (shape[0] + 2 * r, shape[1] + 2 * r))
+    rows = sliding_window_view(white, len(k), axis=0) @ k
+    field: FloatArray = sliding_window_view(rows, len(k), axis=1) @ k
+    return field
+
+
 def _rough_face(
     origin: FloatArray,
     u: FloatArray,
@@ -107,9 +162,12 @@ def _rough_face(
     normal: FloatArray,
     cell: float,
     rough: float,
+    relief: float,
+    scale: float,
     rng: np.random.Generator,
 ) -> tuple[FloatArray, npt.NDArray[np.int32]]:
-    """A rectangle origin + a·u + b·v (a, b ∈ [0, 1]) as a grid, displaced along its normal.
+    """A rectangle origin + a·u + b·v (a, b ∈ [0, 1]) as a grid, displaced along its normal:
+    fine bumps of ``rough`` and bulges of ``relief`` about ``scale`` across, metres.
 
     The border stays flat so that faces meet without gaps; triangles face along ``normal``.
     """
@@ -118,7 +176,7 @@ def _rough_face(
     a, b = np.meshgrid(np.linspace(0, 1, nu + 1), np.linspace(0, 1, nv + 1), indexing="ij")
     taper = np.minimum(1.0, 8.0 * np.minimum.reduce([a, 1 - a, b, 1 - b]))
     disp = rng.normal(0.0, rough, a.shape)
-    # Smooth the relief over neighbouring cells so it reads as rock, not as noise.
+    # Smooth the fine relief over neighbouring cells so it reads as rock, not as noise.
     disp = (
         disp
         + np.roll(disp, 1, 0)
@@ -126,6 +184,8 @@ def _rough_face(
         + np.roll(disp, 1, 1)
         + np.roll(disp, -1, 1)
     ) / 2.2
+    if relief > 0:
+        disp = disp + relief * _bulges(a.shape, scale / cell, rng)
     verts = origin + a[..., None] * u + b[..., None] * v + (disp * taper)[..., None] * normal
     idx = np.arange((nu + 1) * (nv + 1)).reshape(nu + 1, nv + 1)
     i0, i1, i2, i3 = idx[:-1, :-1], idx[1:, :-1], idx[1:, 1:], idx[:-1, 1:]
@@ -139,32 +199,38 @@ def _rough_face(
 
 
 def mine_mesh(cfg: MineConfig) -> tuple[FloatArray, npt.NDArray[np.int32]]:
-    """(V, 3) vertices and (T, 3) triangles of floor, ceiling, outer walls and pillars, metres."""
+    """(V, 3) vertices and (T, 3) triangles of floor, ceiling, outer walls and pillars, metres.
+
+    Every face is wound toward the air (as ``MeshSolid`` asks); pillars reach the ceiling.
+    """
     rng = np.random.default_rng([cfg.seed, 1])
     X, Y = cfg.extent_m
     H = cfg.height_m
-    r = cfg.roughness_m
+    r, q, L = cfg.roughness_m, cfg.relief_m, cfg.relief_scale_m
     faces: list[tuple[FloatArray, npt.NDArray[np.int32]]] = []
     e = np.eye(3)
-    faces.append(_rough_face(np.zeros(3), X * e[0], Y * e[1], e[2], 1.0, r, rng))  # floor, up
+
+    def wall(origin: npt.ArrayLike, u: FloatArray, v: FloatArray, normal: FloatArray) -> None:
+        faces.append(_rough_face(np.asarray(origin, float), u, v, normal, 0.5, r, q, L, rng))
+
+    # Floor (up) and ceiling (down): gentler bulges, so the flight height stays what it is.
+    faces.append(_rough_face(np.zeros(3), X * e[0], Y * e[1], e[2], 1.0, r, q / 3, L, rng))
     faces.append(
-        _rough_face(np.array([0, 0, H]), X * e[0], Y * e[1], -e[2], 1.0, 2 * r, rng)
-    )  # ceiling
+        _rough_face(np.array([0, 0, H]), X * e[0], Y * e[1], -e[2], 1.0, 2 * r, q / 3, L, rng)
+    )
     # Outer walls, facing inwards.
-    faces.append(_rough_face(np.zeros(3), X * e[0], H * e[2], e[1], 0.5, r, rng))
-    faces.append(_rough_face(np.array([0, Y, 0]), X * e[0], H * e[2], -e[1], 0.5, r, rng))
-    faces.append(_rough_face(np.zeros(3), Y * e[1], H * e[2], e[0], 0.5, r, rng))
-    faces.append(_rough_face(np.array([X, 0, 0]), Y * e[1], H * e[2], -e[0], 0.5, r, rng))
+    wall(np.zeros(3), X * e[0], H * e[2], e[1])
+    wall([0, Y, 0], X * e[0], H * e[2], -e[1])
+    wall(np.zeros(3), Y * e[1], H * e[2], e[0])
+    wall([X, 0, 0], Y * e[1], H * e[2], -e[0])
     P = cfg.pillar_m
     for i in range(cfg.pillars_x):
         for j in range(cfg.pillars_y):
-            x0 = cfg.entry_m + i * cfg.pitch_m
-            y0 = cfg.entry_m + j * cfg.pitch_m
-            o = np.array([x0, y0, 0.0])
-            faces.append(_rough_face(o, P * e[0], H * e[2], -e[1], 0.5, r, rng))  # south
-            faces.append(_rough_face(o + P * e[1], P * e[0], H * e[2], e[1], 0.5, r, rng))  # north
-            faces.append(_rough_face(o, P * e[1], H * e[2], -e[0], 0.5, r, rng))  # west
-            faces.append(_rough_face(o + P * e[0], P * e[1], H * e[2], e[0], 0.5, r, rng))  # east
+            o = np.array([cfg.entry_m + i * cfg.pitch_m, cfg.entry_m + j * cfg.pitch_m, 0.0])
+            wall(o, P * e[0], H * e[2], -e[1])  # south
+            wall(o + P * e[1], P * e[0], H * e[2], e[1])  # north
+            wall(o, P * e[1], H * e[2], -e[0])  # west
+            wall(o + P * e[0], P * e[1], H * e[2], e[0])  # east
     verts, tris, base = [], [], 0
     for v, t in faces:
         verts.append(v)
@@ -173,19 +239,35 @@ def mine_mesh(cfg: MineConfig) -> tuple[FloatArray, npt.NDArray[np.int32]]:
     return np.concatenate(verts), np.concatenate(tris)
 
 
+def mine_world(cfg: MineConfig) -> World:
+    """The mine as a simulator ``World``: its mesh as one ``MeshSolid`` (no separate floor),
+    the spawn at the route's start and the route's corners as waypoints."""
+    v, t = mine_mesh(cfg)
+    route = route_waypoints(cfg)
+    return World(
+        f"synthetic-mine-seed{cfg.seed}",
+        obstacles=(MeshSolid(v, t, name="synthetic mine"),),
+        floor_size=None,
+        spawn=(float(route[0, 0]), float(route[0, 1]), float(route[0, 2])),
+        waypoints=tuple((float(x), float(y), float(z)) for x, y, z in route[1:]),
+    )
+
+
 def route_waypoints(cfg: MineConfig) -> FloatArray:
-    """(W, 3) the planner's route: a staircase through the passage crossings, then back west."""
+    """(W, 3) one lap of the planner's route through the passage crossings: a staircase up to
+    the east passage, north along it, west along the north passage and south along the west
+    one back to the start (the last point is the first). Every corner turns 90°, none back on
+    itself, so lap after lap is one smooth flight."""
     h = cfg.entry_m / 2
     nodes: list[tuple[int, int]] = [(0, 0)]
     i = j = 0
-    while i < cfg.pillars_x or j < cfg.pillars_y:
-        if i < cfg.pillars_x:
-            i += 1
-            nodes.append((i, j))
-        if j < cfg.pillars_y:
+    while i < cfg.pillars_x:
+        i += 1
+        nodes.append((i, j))
+        if j < cfg.pillars_y - 1:
             j += 1
             nodes.append((i, j))
-    nodes.append((0, j))
+    nodes += [(cfg.pillars_x, cfg.pillars_y), (0, cfg.pillars_y), (0, 0)]
     pts = [(h + a * cfg.pitch_m, h + b * cfg.pitch_m, cfg.altitude_m) for a, b in nodes]
     return np.asarray(pts, dtype=np.float64)
 
@@ -199,8 +281,11 @@ class Trajectory(NamedTuple):
         velocity: (T, 3) world, m/s.
         quaternion: (T, 4) T_world_base rotation (x, y, z, w).
         arclength: (T,) metres flown.
-        path: (P, 3) the smoothed route the planner hands out.
+        path: (P, 3) the smoothed route the planner hands out (as many laps as are flown).
         path_s: (P,) arc length of each path point.
+        lap: (L, 3) one lap of the smoothed route, start to start, the same for every duration
+            (the mist lies along it).
+        lap_m: its length, metres.
     """
 
     t_s: FloatArray
@@ -210,44 +295,81 @@ class Trajectory(NamedTuple):
     arclength: FloatArray
     path: FloatArray
     path_s: FloatArray
+    lap: FloatArray
+    lap_m: float
 
 
-def _resample(poly: FloatArray, step: float) -> tuple[FloatArray, FloatArray]:
-    seg = np.linalg.norm(np.diff(poly, axis=0), axis=1)
-    s = np.concatenate([[0.0], np.cumsum(seg)])
-    q = np.arange(0.0, s[-1], step)
-    return np.stack([np.interp(q, s, poly[:, k]) for k in range(3)], axis=1), q
+# The flight's start: a 2 s ramp up to speed; a flight of one lap brakes as gently to its end.
+RAMP_S = 2.0
+# The route's corners are rounded by a moving average this long each side, metres.
+CORNER_M = 3.0
+PATH_STEP_M = 0.05
+
+
+def _speed_profile(total_m: float, cfg: MineConfig, rate_hz: float) -> FloatArray:
+    """(T,) metres flown at each sample: ramp up, cruise, and (when the flight is one lap)
+    brake to a stop at the end and hover 2 s."""
+    dt = 1.0 / rate_hz
+    accel = cfg.speed_mps / RAMP_S
+    if cfg.duration_s is not None:
+        t = np.arange(0.0, cfg.duration_s + 0.5, dt)
+        v = cfg.speed_mps * np.clip(t / RAMP_S, 0, 1)
+        return np.minimum(np.cumsum(v) * dt, total_m)
+    s, flown = 0.0, list[float]()
+    hover = 0
+    while hover < 2 * rate_hz:
+        brake = math.sqrt(2.0 * accel * max(total_m - s, 0.0))
+        speed = min(cfg.speed_mps * min(len(flown) * dt / RAMP_S, 1.0), brake)
+        s = min(s + speed * dt, total_m)
+        flown.append(s)
+        if total_m - s < 1e-3:
+            hover += 1
+    return np.asarray(flown)
+
+
+def _rounded(route: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """(P, 3) the polyline ``route`` with its corners rounded by a moving average of
+    ``CORNER_M`` each side, every ``PATH_STEP_M``, and (P,) their arc lengths. The window
+    shrinks towards the ends, which stay where they are."""
+    dense = resample(route, PATH_STEP_M).points
+    n = len(dense)
+    i = np.arange(n)
+    half = np.minimum.reduce([np.full(n, round(CORNER_M / PATH_STEP_M)), i, n - 1 - i])
+    total = np.concatenate([np.zeros((1, 3)), np.cumsum(dense, axis=0)])
+    smooth = (total[i + half + 1] - total[i - half]) / (2 * half + 1)[:, None]
+    path, path_s, _ = resample(smooth, PATH_STEP_M)
+    return path, path_s
 
 
 def flight(cfg: MineConfig, rate_hz: float = 100.0) -> Trajectory:
     """Fly the route at ``speed_mps`` with rounded corners, a gentle climb-and-sink, and the
-    tilt a quadrotor needs for its accelerations (yaw along the path)."""
+    tilt a quadrotor needs for its accelerations (yaw along the path); lap after lap when
+    ``duration_s`` is longer than one.
+
+    The first metres of every flight are the same whatever its length (the corners are rounded
+    locally), so a long flight starts as the bundled one does.
+    """
     rng = np.random.default_rng([cfg.seed, 2])
-    dense, _ = _resample(route_waypoints(cfg), 0.05)
-    # Round the corners: a 3 m moving average along the route (ends held).
-    w = 60
-    pad = np.concatenate([np.repeat(dense[:1], w, 0), dense, np.repeat(dense[-1:], w, 0)])
-    kernel = np.ones(2 * w + 1) / (2 * w + 1)
-    smooth = np.stack([np.convolve(pad[:, k], kernel, mode="valid") for k in range(3)], axis=1)
+    corners = route_waypoints(cfg)
+    laps = 1
+    if cfg.duration_s is not None:  # enough laps to fly the whole duration, and a spare
+        need_m = cfg.duration_s * cfg.speed_mps + 2 * CORNER_M
+        laps = 1 + math.ceil(need_m / length_m(corners))
+    path, path_s = _rounded(np.concatenate([corners, *([corners[1:]] * (laps - 1))]))
+    lap, lap_s = _rounded(corners)
     phase = rng.uniform(0, 2 * math.pi)
-    path, path_s = _resample(smooth, 0.05)
-    path[:, 2] = cfg.altitude_m + 0.3 * np.sin(path_s / 9.0 + phase)
+    for line, line_s in ((path, path_s), (lap, lap_s)):  # a gentle climb and sink
+        line[:, 2] = cfg.altitude_m + 0.3 * np.sin(line_s / 9.0 + phase)
     total = float(path_s[-1])
-    # Speed: ramp up over 2 s, cruise, ramp down over the last 2 m.
-    ramp = 2.0
-    t_cruise_end = ramp / 2 + (total - ramp / 2 * cfg.speed_mps) / cfg.speed_mps
-    duration = t_cruise_end + 2.0
-    if cfg.duration_s is not None:
-        duration = min(duration, cfg.duration_s + 0.5)
-    t = np.arange(0.0, duration, 1.0 / rate_hz)
-    v = cfg.speed_mps * np.clip(t / ramp, 0, 1)
-    s = np.minimum(np.cumsum(v) / rate_hz, total)
-    pos = np.stack([np.interp(s, path_s, path[:, k]) for k in range(3)], axis=1)
+    s = _speed_profile(total, cfg, rate_hz)
+    t = np.arange(len(s)) / rate_hz
+    pos = points_at(path, s).points
     vel = np.gradient(pos, 1.0 / rate_hz, axis=0)
     acc = np.gradient(vel, 1.0 / rate_hz, axis=0)
-    tangent = (
-        np.stack([np.interp(s + 0.5, path_s, path[:, k]) for k in range(2)], axis=1) - pos[:, :2]
-    )
+    # Yaw along a 0.5 m chord ahead (the last chord of the path once it ends).
+    ahead = points_at(path, np.minimum(s + 0.5, total)).points
+    behind = points_at(path, np.minimum(s, total - 0.5)).points
+    tangent = ahead[:, :2] - behind[:, :2]
     yaw = np.unwrap(np.arctan2(tangent[:, 1], tangent[:, 0]))
     g = 9.81
     cy, sy = np.cos(yaw), np.sin(yaw)
@@ -258,7 +380,7 @@ def flight(cfg: MineConfig, rate_hz: float = 100.0) -> Trajectory:
     quat = np.stack(
         [quaternion_from_euler(r, p, y) for r, p, y in zip(roll, pitch, yaw, strict=True)]
     )
-    return Trajectory(t, pos, vel, quat, s, path, path_s)
+    return Trajectory(t, pos, vel, quat, s, path, path_s, lap, float(lap_s[-1]))
 
 
 class Mist(NamedTuple):
@@ -269,21 +391,33 @@ class Mist(NamedTuple):
     prob: FloatArray
 
 
+# A mist cloud's edge stays this far from the route, metres.
+MIST_CLEAR_M = 1.0
+
+
 def mist_clouds(cfg: MineConfig, traj: Trajectory) -> Mist:
-    """Mist clouds in the air beside the route (never on it: the scout flies around them)."""
+    """Mist clouds in the air beside the first lap of the route, their edges at least
+    ``MIST_CLEAR_M`` from it (the scout flies around them, not through); the same whatever the
+    flight's length."""
     rng = np.random.default_rng([cfg.seed, 3])
-    n = cfg.mist_clusters
-    idx = rng.integers(0, len(traj.path), n)
-    base = traj.path[idx]
-    tangent = traj.path[np.minimum(idx + 5, len(traj.path) - 1)] - traj.path[np.maximum(idx - 5, 0)]
-    side = np.stack([-tangent[:, 1], tangent[:, 0], np.zeros(n)], axis=1)
-    side /= np.maximum(np.linalg.norm(side, axis=1, keepdims=True), 1e-9)
-    offset = rng.uniform(1.2, cfg.entry_m / 2 - 0.6, n) * rng.choice([-1, 1], n)
-    centers = base + side * offset[:, None]
-    centers[:, 2] = rng.uniform(0.8, cfg.height_m - 0.8, n)
-    radii = rng.uniform(0.5, 1.2, n)
-    prob = cfg.mist_return_prob * rng.uniform(0.5, 1.5, n)
-    return Mist(centers, radii, prob)
+    centers, radii = np.empty((0, 3)), np.empty(0)
+    for _ in range(100):  # draws beside one passage may lie on another: draw again
+        n = cfg.mist_clusters
+        at = points_at(traj.lap, rng.uniform(0.0, traj.lap_m, n))
+        side = np.stack([-at.tangent[:, 1], at.tangent[:, 0], np.zeros(n)], axis=1)
+        side /= np.maximum(np.linalg.norm(side, axis=1, keepdims=True), 1e-9)
+        offset = rng.uniform(1.2, cfg.entry_m / 2 - 0.6, n) * rng.choice([-1, 1], n)
+        c = at.points + side * offset[:, None]
+        c[:, 2] = rng.uniform(0.8, cfg.height_m - 0.8, n)
+        r = rng.uniform(0.5, 1.2, n)
+        gap = np.linalg.norm(c[:, None, :] - traj.lap[None, ::10], axis=2).min(axis=1) - r
+        centers = np.concatenate([centers, c[gap >= MIST_CLEAR_M]])
+        radii = np.concatenate([radii, r[gap >= MIST_CLEAR_M]])
+        if len(radii) >= cfg.mist_clusters:
+            break
+    m = cfg.mist_clusters
+    prob = cfg.mist_return_prob * rng.uniform(0.5, 1.5, m)
+    return Mist(centers[:m], radii[:m], prob[: len(radii[:m])])
 
 
 # -- scans -------------------------------------------------------------------------------------
@@ -308,21 +442,25 @@ class Scan(NamedTuple):
 
 
 class ScanSimulator:
-    """Casts puck-lite scans in the mine from given sensor poses."""
+    """Puck-lite scans in the mine from given sensor poses.
+
+    The walls are cast by the simulator's own LiDAR (``sim.lidar.Lidar``: the profile's ray
+    directions, its range limits, Embree over the mine's mesh, its range noise); what is the
+    mine's own is added here: mist clouds and stray returns, intensity, and the Velodyne
+    ``ring`` and ``time`` of each ray.
+    """
 
     def __init__(self, cfg: MineConfig, mist: Mist) -> None:
-        from rmfcli.sim.lidar_profiles import get_profile
-        from rmfcli.sim.raycast import MeshRaycaster
+        from rmfcli.sim.lidar import Lidar, LidarNoise
 
         self.cfg = cfg
-        self.profile = get_profile("puck-lite")
-        self.dirs = self.profile.directions_body()
-        b = self.profile.beams
-        self.ring = np.tile(np.arange(b, dtype=np.uint16), self.profile.azimuth_steps)
-        col = np.repeat(np.arange(self.profile.azimuth_steps), b)
-        self.time = (col / (self.profile.azimuth_steps * self.profile.rate_hz)).astype(np.float32)
-        v, t = mine_mesh(cfg)
-        self._caster = MeshRaycaster(v, t)
+        self.lidar = Lidar("puck-lite", noise=LidarNoise(range_std_m=cfg.range_noise_m))
+        self.lidar.set_world(mine_world(cfg))
+        self.profile = prof = self.lidar.profile
+        # Ray c·beams + b is channel b of column c (LidarProfile.directions_body).
+        self.ring = np.tile(np.arange(prof.beams, dtype=np.uint16), prof.azimuth_steps)
+        col = np.repeat(np.arange(prof.azimuth_steps), prof.beams)
+        self.time = (col / (prof.azimuth_steps * prof.rate_hz)).astype(np.float32)
         self.mist = mist
 
     def scan(self, T_world_sensor: FloatArray, index: int) -> Scan:
@@ -331,14 +469,11 @@ class ScanSimulator:
         rng = np.random.default_rng([cfg.seed, 4, index])
         R = T_world_sensor[:3, :3]
         origin = T_world_sensor[:3, 3]
-        d_world = self.dirs @ R.T
-        t_hit = self._caster.cast(np.broadcast_to(origin, d_world.shape), d_world).astype(
-            np.float64
-        )
-        n = len(t_hit)
-        hit = np.isfinite(t_hit) & (t_hit <= prof.max_range_m)
-        t_wall = np.where(hit, t_hit, np.inf)
-        rng_t = t_wall + rng.normal(0.0, cfg.range_noise_m, n)
+        # The walls: noisy ranges, inf for a miss or a return outside the profile's limits.
+        t_wall = self.lidar.scan(origin, R, rng).astype(np.float64)
+        d_world = self.lidar.directions_body @ R.T
+        n = len(t_wall)
+        rng_t = t_wall.copy()
         mist = np.zeros(n, dtype=bool)
         # Mist: a ray through a cloud may return from inside it, before the wall.
         for c, r, p in zip(self.mist.centers, self.mist.radii, self.mist.prob, strict=True):
@@ -361,12 +496,16 @@ class ScanSimulator:
         stray &= t_s < rng_t
         rng_t = np.where(stray, t_s, rng_t)
         mist |= stray
-        keep = np.isfinite(rng_t) & (rng_t >= prof.min_range_m) & (rng_t <= prof.max_range_m)
-        pts = (self.dirs[keep] * rng_t[keep, None]).astype(np.float32)
+        # Mist and stray returns lie within the profile's limits by construction.
+        keep = np.isfinite(rng_t)
+        pts = (self.lidar.directions_body[keep] * rng_t[keep, None]).astype(np.float32)
         # Intensity: brighter for near, head-on surfaces; mist is dim.
         base = np.where(mist[keep], 8.0, 120.0) / (1.0 + 0.08 * rng_t[keep])
         inten = np.clip(base * rng.uniform(0.7, 1.3, int(keep.sum())), 0, 255).astype(np.float32)
         return Scan(pts, inten, self.ring[keep], self.time[keep], mist[keep])
+
+    def close(self) -> None:
+        self.lidar.close()
 
 
 # -- the bag -----------------------------------------------------------------------------------
@@ -437,76 +576,79 @@ def _messages(cfg: MineConfig, progress: Any = None) -> Iterator[tuple[str, str,
     n_scans = (
         int((traj.t_s[-1] - 0.25) * 10) if cfg.duration_s is None else round(cfg.duration_s * 10)
     )
-    scan_idx = 0
-    for k in range(len(traj.t_s)):
-        ns = int(t_ns[k])
-        if k % 2 == 0:  # 50 Hz state estimate
-            p, q, v = traj.position[k], traj.quaternion[k], traj.velocity[k]
-            yield "/tf", "tf2_msgs/msg/TFMessage", ns, tfmsg(ns, WORLD, BASE, p, q)
-            Rt = quaternion_to_matrix(q).T
-            vb = Rt @ v
-            twist = T["geometry_msgs/msg/Twist"](
-                linear=Vec(x=float(vb[0]), y=float(vb[1]), z=float(vb[2])),
-                angular=Vec(x=0.0, y=0.0, z=0.0),
-            )
-            odom = T["nav_msgs/msg/Odometry"](
-                header=header(ns, WORLD),
-                child_frame_id=BASE,
-                pose=T["geometry_msgs/msg/PoseWithCovariance"](
-                    pose=pose(p, q), covariance=np.zeros(36)
-                ),
-                twist=T["geometry_msgs/msg/TwistWithCovariance"](
-                    twist=twist, covariance=np.zeros(36)
-                ),
-            )
-            yield "/odometry", "nav_msgs/msg/Odometry", ns, odom
-        if k % (5 * rate) == 0:  # the planner re-plans every 5 s: the next 15 m
-            s0 = traj.arclength[k]
-            sel = (traj.path_s >= s0) & (traj.path_s <= s0 + 15.0)
-            pts = traj.path[sel][::10]
-            poses = [
-                T["geometry_msgs/msg/PoseStamped"](
-                    header=header(ns, WORLD), pose=pose(x, (0, 0, 0, 1))
+    try:
+        scan_idx = 0
+        for k in range(len(traj.t_s)):
+            ns = int(t_ns[k])
+            if k % 2 == 0:  # 50 Hz state estimate
+                p, q, v = traj.position[k], traj.quaternion[k], traj.velocity[k]
+                yield "/tf", "tf2_msgs/msg/TFMessage", ns, tfmsg(ns, WORLD, BASE, p, q)
+                Rt = quaternion_to_matrix(q).T
+                vb = Rt @ v
+                twist = T["geometry_msgs/msg/Twist"](
+                    linear=Vec(x=float(vb[0]), y=float(vb[1]), z=float(vb[2])),
+                    angular=Vec(x=0.0, y=0.0, z=0.0),
                 )
-                for x in pts
-            ]
-            yield (
-                "/gbplanner_path",
-                "nav_msgs/msg/Path",
-                ns,
-                T["nav_msgs/msg/Path"](header=header(ns, WORLD), poses=poses),
-            )
-        # Scans at 10 Hz, starting 0.2 s in so that tf brackets every stamp.
-        if k >= 20 and (k - 20) % (rate // 10) == 0 and scan_idx < n_scans:
-            T_ws = make_transform(traj.quaternion[k], traj.position[k]) @ T_base_sensor
-            sc = sim.scan(T_ws, scan_idx)
-            layout, data = encode(
-                sc.points,
-                {"intensity": sc.intensity, "ring": sc.ring, "time": sc.time},
-                order=("intensity", "ring", "time"),
-            )
-            fields = [
-                T["sensor_msgs/msg/PointField"](
-                    name=f.name, offset=f.offset, datatype=f.datatype, count=f.count
+                odom = T["nav_msgs/msg/Odometry"](
+                    header=header(ns, WORLD),
+                    child_frame_id=BASE,
+                    pose=T["geometry_msgs/msg/PoseWithCovariance"](
+                        pose=pose(p, q), covariance=np.zeros(36)
+                    ),
+                    twist=T["geometry_msgs/msg/TwistWithCovariance"](
+                        twist=twist, covariance=np.zeros(36)
+                    ),
                 )
-                for f in layout.fields
-            ]
-            cloud = T["sensor_msgs/msg/PointCloud2"](
-                header=header(ns, SENSOR),
-                height=1,
-                width=layout.width,
-                fields=fields,
-                is_bigendian=False,
-                point_step=layout.point_step,
-                row_step=layout.row_step,
-                data=np.frombuffer(data, dtype=np.uint8),
-                is_dense=True,
-            )
-            # The driver publishes a little after the revolution ends.
-            yield "/velodyne_points", "sensor_msgs/msg/PointCloud2", ns + 2_000_000, cloud
-            scan_idx += 1
-            if progress is not None:
-                progress(scan_idx, n_scans)
+                yield "/odometry", "nav_msgs/msg/Odometry", ns, odom
+            if k % (5 * rate) == 0:  # the planner re-plans every 5 s: the next 15 m
+                s0 = traj.arclength[k]
+                sel = (traj.path_s >= s0) & (traj.path_s <= s0 + 15.0)
+                pts = traj.path[sel][::10]
+                poses = [
+                    T["geometry_msgs/msg/PoseStamped"](
+                        header=header(ns, WORLD), pose=pose(x, (0, 0, 0, 1))
+                    )
+                    for x in pts
+                ]
+                yield (
+                    "/gbplanner_path",
+                    "nav_msgs/msg/Path",
+                    ns,
+                    T["nav_msgs/msg/Path"](header=header(ns, WORLD), poses=poses),
+                )
+            # Scans at 10 Hz, starting 0.2 s in so that tf brackets every stamp.
+            if k >= 20 and (k - 20) % (rate // 10) == 0 and scan_idx < n_scans:
+                T_ws = make_transform(traj.quaternion[k], traj.position[k]) @ T_base_sensor
+                sc = sim.scan(T_ws, scan_idx)
+                layout, data = encode(
+                    sc.points,
+                    {"intensity": sc.intensity, "ring": sc.ring, "time": sc.time},
+                    order=("intensity", "ring", "time"),
+                )
+                fields = [
+                    T["sensor_msgs/msg/PointField"](
+                        name=f.name, offset=f.offset, datatype=f.datatype, count=f.count
+                    )
+                    for f in layout.fields
+                ]
+                cloud = T["sensor_msgs/msg/PointCloud2"](
+                    header=header(ns, SENSOR),
+                    height=1,
+                    width=layout.width,
+                    fields=fields,
+                    is_bigendian=False,
+                    point_step=layout.point_step,
+                    row_step=layout.row_step,
+                    data=np.frombuffer(data, dtype=np.uint8),
+                    is_dense=True,
+                )
+                # The driver publishes a little after the revolution ends.
+                yield "/velodyne_points", "sensor_msgs/msg/PointCloud2", ns + 2_000_000, cloud
+                scan_idx += 1
+                if progress is not None:
+                    progress(scan_idx, n_scans)
+    finally:
+        sim.close()
 
 
 def generate_mine_bag(path: Path, cfg: MineConfig | None = None, progress: Any = None) -> Path:

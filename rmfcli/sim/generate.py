@@ -45,6 +45,7 @@ import numpy.typing as npt
 from scipy import ndimage
 
 from rmfcli.errors import ConfigError, WorldError
+from rmfcli.polyline import resample
 from rmfcli.sim import voxel_mesh
 from rmfcli.sim.world import Box, Cylinder, MeshSolid, Obstacle, Vec3, World
 
@@ -1270,22 +1271,6 @@ def _air(free: npt.NDArray[np.bool_], rasters: Sequence[_Raster]) -> npt.NDArray
 # --- waypoints ------------------------------------------------------------------------------
 
 
-def _resample(route: FloatArray, step: float) -> tuple[FloatArray, FloatArray, FloatArray]:
-    """Points every ``step`` m along the polyline ``route`` (K, 3): (points, arc length,
-    index of the route segment each lies on)."""
-    seg = np.diff(route, axis=0)
-    seg_len = np.linalg.norm(seg, axis=1)
-    keep = seg_len > 1e-9
-    starts, seg, seg_len = route[:-1][keep], seg[keep], seg_len[keep]
-    cum = np.concatenate([[0.0], np.cumsum(seg_len)])
-    s = np.arange(0.0, cum[-1] + 1e-9, step)
-    if cum[-1] - s[-1] > 1e-6:
-        s = np.append(s, cum[-1])
-    idx = np.clip(np.searchsorted(cum, s, side="right") - 1, 0, len(seg) - 1)
-    pts = starts[idx] + ((s - cum[idx]) / seg_len[idx])[:, None] * seg[idx]
-    return pts, s, seg[idx] / seg_len[idx, None]
-
-
 def _pick_waypoints(
     route: FloatArray,
     clearance_of: Callable[[FloatArray], FloatArray],
@@ -1301,7 +1286,7 @@ def _pick_waypoints(
     target and 5–10 m of arc after the previous one: the clearest, nearest its target, whose
     straight leg from the previous waypoint crosses the least rock.
     """
-    pts, s, tangent = _resample(route, 0.25)
+    pts, s, tangent = resample(route, 0.25)
     offsets = []
     for t in tangent:
         e1, e2 = _frame(t)

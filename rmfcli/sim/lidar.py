@@ -5,6 +5,10 @@ PyBullet's ``rayTestBatch`` (the reference). Both are built from the same ``Worl
 ``set_world``, which the environment calls whenever obstacles move, so the two never see
 different worlds. A miss returns no point: its range is ``inf``. Returns nearer than the
 profile's minimum range are dropped as a real sensor drops them.
+
+Any triangle mesh is cast the same way, as a ``World`` holding it as a ``MeshSolid``: the
+synthetic mine dataset (``dataset/mine.py``) scans its rock with this ``Lidar``, so recorded
+and simulated scans share one set of rays, range rules and noise.
 """
 
 from __future__ import annotations
