@@ -646,9 +646,7 @@ def replay(
     try:
         for warning in recording.warnings:
             warn(warning)
-        masks = SorMasks(
-            recording, settings.sor, sor_cache_file(recording, settings.sor) if use_cache else None
-        )
+        masks = SorMasks.of(recording, settings.sor, cached=use_cache)
         kwargs: dict[str, Any] = {"cloud_every": cloud_every} if cloud_every else {}
         recorder = make_recorder(
             record_path, application="rmfcli-replay", features=settings.features, **kwargs

@@ -68,6 +68,12 @@ class SorMasks:
         self._computed = 0
         self.seconds = 0.0
 
+    @classmethod
+    def of(cls, recording: Recording, sor: SorParams | None, *, cached: bool = True) -> SorMasks:
+        """The masks of ``recording`` under ``sor``, read from and written to its cache
+        folder (``sor_cache_file``) unless ``cached`` is False: how every caller gets them."""
+        return cls(recording, sor, sor_cache_file(recording, sor) if cached else None)
+
     def __call__(self, index: int) -> Mask:
         """(N_i,) bool: the points of scan ``index`` that SOR keeps."""
         if self.sor is None:
@@ -195,7 +201,7 @@ def prefilter(path: Path, sor: SorParams | None = None, workers: int | None = No
     sor = sor or SorParams()
     recording = load_recording(path)
     try:
-        masks = SorMasks(recording, sor, sor_cache_file(recording, sor))
+        masks = SorMasks.of(recording, sor)
         todo = masks.missing()
         for index, mask in zip(todo, _masks_of(recording, todo, sor, workers), strict=True):
             masks.put(index, mask)

@@ -26,7 +26,7 @@ def main() -> None:
     reports = [json.loads(p.read_text()) for p in args.reports]
     labels = args.labels or [Path(str(r["controller"])).name for r in reports]
 
-    from rmfcli.replay import SorMasks, load_recording, reference_and_waypoints, sor_cache_file
+    from rmfcli.replay import SorMasks, load_recording, reference_and_waypoints
 
     recording = load_recording(reports[0]["source"])
     sor = None
@@ -35,7 +35,7 @@ def main() -> None:
         from rmfcli.filtering import SorParams
 
         sor = SorParams(**settings["sor"])
-    masks = SorMasks(recording, sor, sor_cache_file(recording, sor))
+    masks = SorMasks.of(recording, sor)
     pts = []
     for i in range(0, len(recording.clouds), args.every):
         T = recording.T_world_sensor[i]
