@@ -262,7 +262,36 @@ def run_all(quick: bool = False) -> dict[str, Any]:
     from rmfcli.bench_parallel import bench_parallel
 
     result["parallel"] = bench_parallel(episodes=8 if quick else 30, rounds=1 if quick else 2)
+    result["sor-workers"] = measure_section("sor-workers", quick)[0]
+    result["closed-loop"] = measure_section("closed-loop", quick)[0]
     return result
+
+
+# The sections `rmfcli bench --only NAME` measures alone; NAME is also the section's JSON key.
+ONLY_SECTIONS = ("parallel", "sor-workers", "closed-loop")
+
+
+def measure_section(name: str, quick: bool = False) -> tuple[dict[str, Any], list[str]]:
+    """One section of ``ONLY_SECTIONS`` measured alone: its figures, and its Markdown rows."""
+    if name == "parallel":
+        from rmfcli.bench_parallel import bench_parallel
+        from rmfcli.bench_parallel import markdown_rows as parallel_rows
+
+        section = bench_parallel(episodes=8 if quick else 30, rounds=1 if quick else 2)
+        return section, parallel_rows(section)
+    if name == "sor-workers":
+        from rmfcli.bench_sor import bench_sor_workers
+        from rmfcli.bench_sor import markdown_rows as sor_rows
+
+        section = bench_sor_workers(rounds=1 if quick else 3)
+        return section, sor_rows(section)
+    if name == "closed-loop":
+        from rmfcli.bench_closed_loop import bench_closed_loop
+        from rmfcli.bench_closed_loop import markdown_rows as closed_loop_rows
+
+        section = bench_closed_loop(quick)
+        return section, closed_loop_rows(section)
+    raise ValueError(f"no bench section {name!r}; there are {', '.join(ONLY_SECTIONS)}")
 
 
 def _quartiles(scene: dict[str, Any]) -> str:
@@ -382,6 +411,14 @@ def markdown(result: dict[str, Any]) -> str:
         from rmfcli.bench_parallel import markdown_rows as parallel_rows
 
         lines += ["## Parallel evaluation (rmfcli/bench_parallel.py)", "", *parallel_rows(result["parallel"]), ""]  # fmt: skip
+    if "sor-workers" in result:
+        from rmfcli.bench_sor import markdown_rows as sor_rows
+
+        lines += ["## SOR of a whole bag on worker processes (rmfcli/bench_sor.py)", "", *sor_rows(result["sor-workers"]), ""]  # fmt: skip
+    if "closed-loop" in result:
+        from rmfcli.bench_closed_loop import markdown_rows as closed_loop_rows
+
+        lines += ["## Long replays and maps of recordings (rmfcli/bench_closed_loop.py)", "", *closed_loop_rows(result["closed-loop"]), ""]  # fmt: skip
     data = result.get("data")
     if data:
         lines += ["## Recorded data", ""]
@@ -433,15 +470,14 @@ def bench_replay(repeats: int = 200) -> dict[str, Any]:
     from rmfcli.dataset import bundled_bag
     from rmfcli.features import FeatureParams, pointcloud_features
     from rmfcli.filtering import SorParams, statistical_outlier_removal
-    from rmfcli.replay import ReplaySettings, SorMasks, load_recording, run_replay, sor_cache_file
+    from rmfcli.replay import ReplaySettings, SorMasks, load_recording, run_replay
+    from rmfcli.sor_cache import prefilter
 
     out: dict[str, Any] = {}
-    rec = load_recording(bundled_bag())
     sor = SorParams()
-    masks = SorMasks(rec, sor, sor_cache_file(rec, sor))
-    for i in range(len(rec.clouds)):
-        masks(i)  # fill (or read) the cache: the replay below is the warm case
-    masks.save()
+    prefilter(bundled_bag(), sor)  # fill (or read) the cache: the replay below is the warm case
+    rec = load_recording(bundled_bag())
+    masks = SorMasks.of(rec, sor)
     settings = ReplaySettings(sor=sor)
     r = run_replay(
         rec, PotentialFieldController(gains=baseline_gains(VORTEX_FIELD)), settings, masks=masks

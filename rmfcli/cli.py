@@ -1,39 +1,48 @@
-"""The ``rmfcli`` command line.
+"""The ``rmfcli`` command line: the console entry point ``main``.
 
 Each command parses and validates its options, then calls one library function. Heavy imports
 (torch, pybullet, open3d, rerun) happen inside the commands so that ``rmfcli --help`` is
-instant. This is the only module that turns ``RmfError`` into a one-line message and an exit
-code.
+instant. The click group, ``user_errors`` (the only place that turns ``RmfError`` into a
+one-line message and an exit code) and the commands' other helpers live in
+``rmfcli.commands.base``, which the command modules import; this module imports the commands,
+so that they register on the group, and re-exports the helpers under their old names.
 """
 
 from __future__ import annotations
 
-import functools
 import os
 import signal
 import sys
 import threading
-from collections.abc import Callable
-from pathlib import Path
-from typing import Any, TypeVar
+from typing import Any
 
-import click
+from rmfcli import commands as _commands  # noqa: F401  (each command registers itself on ``cli``)
+from rmfcli.commands.base import (
+    EXIT_INTERRUPTED,
+    EXIT_TERMINATED,
+    EXIT_USAGE,
+    OneLineErrors,
+    Terminated,
+    cli,
+    fail,
+    output_file,
+    user_errors,
+)
 
-from rmfcli import __version__
-
-F = TypeVar("F", bound=Callable[..., Any])
-
-EXIT_USAGE = 2
-EXIT_INTERRUPTED = 130  # 128 + SIGINT, as a shell reports Ctrl-C
-EXIT_TERMINATED = 143  # 128 + SIGTERM
+# Interrupts raised by the handlers below so far: a signal sent again (``_redeliver_interrupts``) is not
+# sent if another was raised meanwhile, so that one Ctrl-C is never two.
+_raised = 0
 
 
-class Terminated(KeyboardInterrupt):
-    """SIGTERM, raised where the program is, so that it unwinds as on Ctrl-C: every
-    ``finally`` runs and no ``.part`` output is left (``rmfcli.outputs.atomic_path``)."""
+def _on_sigint(signum: int, frame: object) -> None:
+    global _raised
+    _raised += 1
+    raise KeyboardInterrupt
 
 
 def _on_sigterm(signum: int, frame: object) -> None:
+    global _raised
+    _raised += 1
     # One is enough: a second SIGTERM during the clean-up would cut the clean-up short, so
     # it is ignored (SIGKILL still stops the process at once).
     signal.signal(signal.SIGTERM, signal.SIG_IGN)
@@ -45,133 +54,48 @@ def _redeliver_interrupts(unraisable: Any) -> None:
     ``__del__``, a weakref callback such as the one ``importlib`` runs at the end of every
     import) would be printed as "Exception ignored" and lost, and the command would go on.
     The signal is sent again instead, a moment later from another thread, so that its handler
-    runs back in the program rather than here (where it would be lost the same way)."""
+    runs back in the program rather than here (where it would be lost the same way) — unless
+    an interrupt reached the program meanwhile, or it is already exiting."""
     if isinstance(unraisable.exc_value, Terminated):
-        signal.signal(signal.SIGTERM, _on_sigterm)
+        signal.signal(signal.SIGTERM, _on_sigterm)  # it ignores a second one; here, the main thread
         again = signal.SIGTERM
     elif isinstance(unraisable.exc_value, KeyboardInterrupt):
         again = signal.SIGINT
     else:
         sys.__unraisablehook__(unraisable)
         return
-    threading.Timer(0.01, os.kill, (os.getpid(), again)).start()
+    seen = _raised
 
+    def redeliver() -> None:
+        if _raised == seen and not sys.is_finalizing():
+            os.kill(os.getpid(), again)
 
-def fail(message: str, code: int = EXIT_USAGE) -> None:
-    """Print one line on stderr and exit with ``code``."""
-    click.echo(f"rmfcli: error: {message}", err=True)
-    sys.exit(code)
-
-
-def _interruption(err: BaseException) -> KeyboardInterrupt | None:
-    """The Ctrl-C or SIGTERM behind ``err``, if one is in its chain: an extension module hit
-    by it while it initialises re-raises it as its own error (pybind11's ``ImportError:
-    initialization failed``, with the interrupt as its cause)."""
-    seen: set[int] = set()
-    cause: BaseException | None = err
-    while cause is not None and id(cause) not in seen:
-        if isinstance(cause, KeyboardInterrupt):
-            return cause
-        seen.add(id(cause))
-        cause = cause.__cause__ or cause.__context__
-    return None
-
-
-def user_errors(func: F) -> F:
-    """Turn the library's ``RmfError`` (and a missing file) into one line and exit code 2;
-    Ctrl-C and SIGTERM into one line and 130 / 143, also where an extension module turned
-    them into an error of its own."""
-
-    @functools.wraps(func)
-    def wrapper(*args: Any, **kwargs: Any) -> Any:
-        from rmfcli.errors import RmfError
-
-        try:
-            return func(*args, **kwargs)
-        except RmfError as err:
-            fail(str(err).splitlines()[0] if str(err) else type(err).__name__)
-        except FileNotFoundError as err:
-            fail(f"{err.filename or err}: no such file or directory")
-        except Terminated:
-            fail("terminated (SIGTERM)", code=EXIT_TERMINATED)
-        except KeyboardInterrupt:
-            fail("interrupted", code=EXIT_INTERRUPTED)
-        except Exception as err:
-            interrupt = _interruption(err)
-            if interrupt is None:
-                raise
-            if isinstance(interrupt, Terminated):
-                fail("terminated (SIGTERM)", code=EXIT_TERMINATED)
-            fail("interrupted", code=EXIT_INTERRUPTED)
-
-    return wrapper  # type: ignore[return-value]
-
-
-class OneLineErrors(click.Group):
-    """A click group whose usage errors (a bad option value, a missing argument) are one line
-    on stderr and exit code 2, like every other error of rmfcli."""
-
-    def main(self, *args: Any, **kwargs: Any) -> Any:
-        kwargs["standalone_mode"] = False
-        try:
-            return super().main(*args, **kwargs)
-        except click.exceptions.Exit as err:
-            sys.exit(err.exit_code)
-        except click.UsageError as err:
-            hint = f" (see `{err.ctx.command_path} --help`)" if err.ctx is not None else ""
-            fail(err.format_message().replace("\n", " ") + hint)
-        except click.ClickException as err:
-            fail(err.format_message(), code=err.exit_code)
-        except click.Abort as err:
-            # click turns a KeyboardInterrupt outside a command's body into Abort.
-            if isinstance(err.__context__, Terminated):
-                fail("terminated (SIGTERM)", code=EXIT_TERMINATED)
-            fail("aborted", code=1)
-
-
-def output_file(*suffixes: str) -> Callable[[click.Context, click.Parameter, Any], Any]:
-    """A click callback for an output file option: checked before any work is done — the
-    suffix (when ``suffixes`` are given), that the folder it goes into exists and that it is
-    not an existing folder — so that a long run never ends by failing to write its result.
-
-    That no output overwrites an input or another output is checked by the command itself,
-    once every path is known (``rmfcli.outputs.check_distinct``).
-    """
-
-    def check(ctx: click.Context, param: click.Parameter, value: Any) -> Any:
-        if value is None:
-            return None
-        path = Path(value)
-        if suffixes and path.suffix not in suffixes:
-            raise click.BadParameter(f"{path} must end in {' or '.join(suffixes)}")
-        if not (path.parent if str(path.parent) else Path(".")).is_dir():
-            raise click.BadParameter(f"{path}: folder {path.parent} does not exist")
-        if path.is_dir():
-            raise click.BadParameter(
-                f"{path} is an existing folder; remove it or choose another output"
-            )
-        return value
-
-    return check
-
-
-@click.group(cls=OneLineErrors, context_settings={"help_option_names": ["-h", "--help"]})
-@click.version_option(__version__, prog_name="rmfcli")
-def cli() -> None:
-    """Train, evaluate and test a LiDAR-based collision-avoidance policy for the RMF quadcopter."""
+    timer = threading.Timer(0.01, redeliver)
+    timer.daemon = True  # never holds up an exit
+    timer.start()
 
 
 def main() -> None:
     """Console entry point. SIGTERM (a ``kill``, a job scheduler, ``timeout``) is handled as
     Ctrl-C is: the command stops, removes what it had half written and exits with 143."""
+    signal.signal(signal.SIGINT, _on_sigint)
     signal.signal(signal.SIGTERM, _on_sigterm)
     sys.unraisablehook = _redeliver_interrupts
     cli(prog_name="rmfcli")
 
 
-# Commands live in their own modules and register themselves on ``cli``; importing them here
-# is cheap because each imports its heavy dependencies inside the command body.
-from rmfcli import commands as _commands  # noqa: E402,F401
+__all__ = [
+    "EXIT_INTERRUPTED",
+    "EXIT_TERMINATED",
+    "EXIT_USAGE",
+    "OneLineErrors",
+    "Terminated",
+    "cli",
+    "fail",
+    "main",
+    "output_file",
+    "user_errors",
+]
 
 if __name__ == "__main__":
     main()

@@ -28,18 +28,33 @@ dropped before filtering and reported as removed.
 Backends compute the same thing: ``open3d`` (Open3D's own function, TBB-threaded) and
 ``scipy`` (a ``cKDTree`` query and the statistics below in numpy). ``auto`` is the faster on
 this project's benchmark (docs/benchmarks.md).
+
+The clouds of a whole recording (``filter``, a map, the replay's mask cache) go through
+``sor_results`` / ``sor_masks``: on N worker processes, one thread (one core) each, handed out
+in chunks and given back in the clouds' order; a window of chunks in flight bounds the memory
+whatever the recording's length. Each cloud's SOR is the same function with the same inputs
+wherever it runs, so the masks are identical, bit for bit, to one worker's.
 """
 
 from __future__ import annotations
 
+import contextlib
 import math
+import signal
+import time
+from collections import deque
+from collections.abc import Generator, Iterable, Iterator
 from dataclasses import asdict, dataclass
-from typing import Any, Literal, NamedTuple
+from typing import TYPE_CHECKING, Any, Literal, NamedTuple
 
 import numpy as np
 import numpy.typing as npt
 
-from rmfcli.errors import ConfigError
+from rmfcli.errors import ConfigError, RmfError
+
+if TYPE_CHECKING:
+    from multiprocessing.connection import Connection
+    from multiprocessing.process import BaseProcess
 
 Semantics = Literal["open3d", "pcl"]
 Backend = Literal["auto", "open3d", "scipy"]
@@ -162,11 +177,31 @@ def threshold_and_keep(
     return thr, np.asarray(m <= thr)
 
 
-def _open3d_keep(points: npt.NDArray[np.float64], params: SorParams) -> npt.NDArray[np.bool_]:
+@contextlib.contextmanager
+def _open3d_threads(o3d: Any, threads: int | None) -> Iterator[None]:
+    """Open3D's TBB pool limited to ``threads`` inside (None: as it is). The limit is
+    process-wide, so it is restored on the way out; an Open3D without ``set_max_threads``
+    (before 0.20) keeps its default, every core."""
+    limit = getattr(o3d.utility, "set_max_threads", None)
+    if threads is None or limit is None:
+        yield
+        return
+    before = o3d.utility.get_max_threads()
+    limit(threads)
+    try:
+        yield
+    finally:
+        limit(before)
+
+
+def _open3d_keep(
+    points: npt.NDArray[np.float64], params: SorParams, threads: int | None = None
+) -> npt.NDArray[np.bool_]:
     import open3d as o3d
 
     pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points))
-    _, idx = pc.remove_statistical_outlier(nb_neighbors=params.k, std_ratio=params.std_ratio)
+    with _open3d_threads(o3d, threads):
+        _, idx = pc.remove_statistical_outlier(nb_neighbors=params.k, std_ratio=params.std_ratio)
     keep = np.zeros(len(points), dtype=bool)
     keep[np.asarray(idx, dtype=np.int64)] = True
     return keep
@@ -183,13 +218,17 @@ def resolve_backend(params: SorParams) -> str:
 
 
 def statistical_outlier_removal(
-    points: npt.NDArray[np.floating[Any]], params: SorParams | None = None
+    points: npt.NDArray[np.floating[Any]],
+    params: SorParams | None = None,
+    *,
+    threads: int | None = None,
 ) -> SorResult:
     """SOR on one cloud.
 
     Args:
         points: (M, 3) metres, any frame; invalid rows are allowed and never kept.
         params: settings; defaults to the thesis' k = 40, n = 0.01, Open3D counting.
+        threads: the most threads it may use (None: every core); the result is the same.
 
     Returns:
         ``SorResult`` with a keep mask over all M input rows.
@@ -207,10 +246,351 @@ def statistical_outlier_removal(
     vp = np.ascontiguousarray(pts[idx], dtype=np.float64)
     thr = math.nan
     if resolve_backend(params) == "open3d":
-        sub = _open3d_keep(vp, params)
+        sub = _open3d_keep(vp, params, threads)
     else:
-        thr, sub = threshold_and_keep(
-            mean_neighbour_distances(vp, params), params.std_ratio, params.semantics
-        )
+        means = mean_neighbour_distances(vp, params, threads)
+        thr, sub = threshold_and_keep(means, params.std_ratio, params.semantics)
     keep[idx[sub]] = True
     return SorResult(keep, int(idx.size), int(sub.sum()), thr, True)
+
+
+# -- every cloud of a recording ----------------------------------------------------------------
+
+# Clouds go to the workers in chunks of at least this many points (one cloud at the least): a
+# 28,800-point scan is ≈ 0.1 s of SOR on one core, so a chunk's pickling and round trip (≈ 1 ms)
+# are a small share of it, and chunks stay small enough that the last ones keep every worker busy.
+CHUNK_POINTS = 50_000
+# Chunks read and not yet given back, per worker: the bound on memory (a chunk's clouds, and
+# the caller's records of them) whatever the recording's length, and the slack that lets a
+# worker run ahead of a slower one.
+WINDOW_PER_WORKER = 3
+
+
+class ScanSor(NamedTuple):
+    """One cloud's SOR in a stream.
+
+    Attributes:
+        result: what ``statistical_outlier_removal`` gives for it.
+        seconds: the wall time of that SOR on its worker (one core).
+    """
+
+    result: SorResult
+    seconds: float
+
+
+def resolve_workers(workers: int | None) -> int:
+    """``workers``, or for None every core this process may use.
+
+    Raises:
+        ConfigError: not a whole number ≥ 1.
+    """
+    if workers is None:
+        from rmfcli.parallel import cpu_count
+
+        return cpu_count()
+    if isinstance(workers, bool) or not isinstance(workers, (int, np.integer)) or workers < 1:
+        raise ConfigError(f"--workers must be a whole number ≥ 1, got {workers}")
+    return int(workers)
+
+
+def _timed(points: npt.NDArray[np.floating[Any]], params: SorParams) -> ScanSor:
+    t0 = time.perf_counter()
+    result = statistical_outlier_removal(points, params, threads=1)
+    return ScanSor(result, time.perf_counter() - t0)
+
+
+# A chunk's outcome: the results of its clouds up to the first that raised, and what it raised.
+_Outcome = tuple[list[ScanSor], Exception | None]
+
+
+def _filter_chunk(clouds: list[npt.NDArray[Any]], params: SorParams) -> _Outcome:
+    done: list[ScanSor] = []
+    try:
+        for points in clouds:
+            done.append(_timed(points, params))
+    except Exception as err:  # raised in the cloud's place, after the ones before it
+        return done, err
+    return done, None
+
+
+def sor_results(
+    clouds: Iterable[npt.NDArray[np.floating[Any]]],
+    params: SorParams | None = None,
+    workers: int | None = None,
+) -> Generator[ScanSor, None, None]:
+    """SOR of every cloud of a stream, given back in the stream's order, on ``workers`` cores.
+
+    Args:
+        clouds: (M_i, 3) arrays as ``statistical_outlier_removal`` takes them, read only as the
+            workers need them: at most ``WINDOW_PER_WORKER`` chunks a worker ahead of the
+            results given back.
+        params: the settings of every cloud.
+        workers: worker processes, one thread (one core) each; None: every core this process
+            may use. 1 filters in this process, on one thread. A stream of one chunk in all
+            is filtered in this process whatever ``workers`` says: a worker's start-up (a
+            fresh interpreter importing numpy and Open3D, about a second) would cost more.
+
+    Yields:
+        A ``ScanSor`` a cloud, in order; the same results, bit for bit, whatever ``workers``.
+
+    Raises:
+        ConfigError: ``workers`` < 1 (at once, before any cloud is read).
+        RmfError: a worker process died (killed, out of memory).
+        Whatever reading ``clouds`` or a cloud's SOR raised, in its place: after the results
+        of the clouds before it.
+
+    Ctrl-C reaches the worker processes too, and they ignore it: it interrupts this process,
+    and the interrupt, or closing the generator (``contextlib.closing``; a caller that stops
+    early should), ends them.
+    """
+    params = params or SorParams()
+    n = resolve_workers(workers)
+    if n == 1:
+        return (_timed(points, params) for points in clouds)
+    return _SorPool(_chunks(clouds, CHUNK_POINTS), params, n).results()
+
+
+def sor_masks(
+    clouds: Iterable[npt.NDArray[np.floating[Any]]],
+    params: SorParams | None = None,
+    workers: int | None = None,
+) -> Generator[npt.NDArray[np.bool_], None, None]:
+    """The keep masks of ``sor_results``: (M_i,) bool a cloud, in the clouds' order."""
+    return _keeps(sor_results(clouds, params, workers))
+
+
+def _keeps(results: Generator[ScanSor, None, None]) -> Generator[npt.NDArray[np.bool_], None, None]:
+    with contextlib.closing(results):
+        for scan in results:
+            yield scan.result.keep
+
+
+def _chunks(
+    clouds: Iterable[npt.NDArray[np.floating[Any]]], points: int
+) -> Iterator[list[npt.NDArray[Any]]]:
+    """Consecutive clouds grouped into lists of at least ``points`` points (the last: what is
+    left). Where reading fails, the clouds read before it still come out as a chunk first."""
+    chunk: list[npt.NDArray[Any]] = []
+    size = 0
+    try:
+        for cloud in clouds:
+            chunk.append(np.asarray(cloud))
+            size += len(chunk[-1])
+            if size >= points:
+                yield chunk
+                chunk, size = [], 0
+    except Exception:
+        if chunk:
+            yield chunk
+        raise
+    if chunk:
+        yield chunk
+
+
+@contextlib.contextmanager
+def _sigint_blocked() -> Iterator[None]:
+    """SIGINT held back from this thread inside: a process started here begins with it blocked
+    (a signal mask is inherited), so a Ctrl-C while it starts and imports cannot end it with a
+    traceback; this process still gets it, on the way out at the latest."""
+    if not hasattr(signal, "pthread_sigmask"):  # Windows
+        yield
+        return
+    before = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+    try:
+        yield
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, before)
+
+
+def _sor_worker(conn: Connection, params: SorParams) -> None:
+    """A worker process: chunks of clouds in, their ``_Outcome`` out, until told to stop (None)
+    or orphaned (the parent gone: its end of the pipe closed)."""
+    # Ctrl-C reaches the whole process group; the parent decides, and ends its workers.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    if hasattr(signal, "pthread_sigmask"):
+        signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
+    while True:
+        try:
+            message = conn.recv()
+        except (EOFError, OSError):  # the parent is gone
+            return
+        if message is None:
+            return
+        seq, clouds = message
+        done, error = _filter_chunk(clouds, params)
+        try:
+            conn.send((seq, (done, error)))
+        except (EOFError, OSError):
+            return
+        except Exception as err:  # an exception that cannot be pickled: its message then
+            error = RuntimeError(f"{type(error).__name__}: {error} ({err})")
+            conn.send((seq, (done, error)))
+
+
+class _Worker:
+    """A worker process, this end of its pipe, and the chunk it is filtering (None: idle)."""
+
+    def __init__(self, process: BaseProcess, conn: Connection) -> None:
+        self.process = process
+        self.conn = conn
+        self.seq: int | None = None
+
+
+class _SorPool:
+    """``sor_results`` on worker processes: chunks are read ahead within a window, handed to
+    idle workers (one chunk each at a time: neither end of a pipe ever waits on a send while
+    the other does) and given back in order."""
+
+    def __init__(
+        self, chunks: Iterator[list[npt.NDArray[Any]]], params: SorParams, workers: int
+    ) -> None:
+        self.chunks = chunks
+        self.params = params
+        self.workers = workers
+        self.window = WINDOW_PER_WORKER * workers
+        self.slots: list[_Worker] = []
+        self.waiting: deque[tuple[int, list[npt.NDArray[Any]]]] = deque()
+        # Finished chunks not yet given back.
+        self.done: dict[int, _Outcome] = {}
+        self.read = 0  # chunks read (the next one's number)
+        self.head = 0  # the chunk given back next
+        self.exhausted = False
+
+    def results(self) -> Generator[ScanSor, None, None]:
+        try:
+            while True:
+                self._step(block=False)
+                if self.head in self.done:
+                    done, error = self.done.pop(self.head)
+                    for scan in done:
+                        yield scan
+                        self._step(block=False)  # the workers kept busy while the caller works
+                    if error is not None:
+                        raise error
+                    self.head += 1
+                elif self.exhausted and self.head == self.read:
+                    break
+                else:
+                    self._step(block=True)
+            self._stop()
+        finally:
+            self._end()
+
+    def _step(self, block: bool) -> None:
+        self._read_ahead()
+        self._feed()
+        self._collect(block)
+
+    def _read_ahead(self) -> None:
+        while not self.exhausted and self.read - self.head < self.window:
+            try:
+                chunk = next(self.chunks)
+            except StopIteration:
+                self.exhausted = True
+            except Exception as err:  # raised in its place, after the clouds before it
+                self.done[self.read] = ([], err)
+                self.read += 1
+                self.exhausted = True
+            else:
+                self.waiting.append((self.read, chunk))
+                self.read += 1
+
+    def _feed(self) -> None:
+        if not self.waiting:
+            return
+        if not self.slots and self.exhausted and len(self.waiting) == 1:
+            # The whole stream is one chunk: filtered here, no worker started.
+            seq, chunk = self.waiting.popleft()
+            self.done[seq] = _filter_chunk(chunk, self.params)
+            return
+        idle = [w for w in self.slots if w.seq is None]
+        more = min(len(self.waiting) - len(idle), self.workers - len(self.slots))
+        # All started before any is sent to: a send waits until its worker has started.
+        idle += [self._start() for _ in range(max(0, more))]
+        for worker in idle:
+            if not self.waiting:
+                break
+            worker.seq, chunk = self.waiting.popleft()
+            with contextlib.suppress(OSError):  # a dead worker: _collect says so
+                worker.conn.send((worker.seq, chunk))
+
+    def _start(self) -> _Worker:
+        import multiprocessing as mp
+        from multiprocessing import resource_tracker
+
+        from rmfcli.parallel import _one_thread_each
+
+        # spawn, not fork: forking a process that has loaded Open3D's TBB pool is not safe.
+        ctx = mp.get_context("spawn")
+        if hasattr(signal, "pthread_sigmask"):
+            # The first spawn starts multiprocessing's resource tracker, and starting it
+            # unblocks SIGINT (rather than restoring the mask): it is started before the block.
+            resource_tracker.ensure_running()
+        parent, child = ctx.Pipe()
+        process = ctx.Process(
+            target=_sor_worker, args=(child, self.params), daemon=True, name="rmfcli-sor"
+        )
+        with _one_thread_each(), _sigint_blocked():
+            process.start()
+            # Recorded before the block ends, where a Ctrl-C held back meanwhile is raised.
+            self.slots.append(_Worker(process, parent))
+        child.close()
+        return self.slots[-1]
+
+    def _collect(self, block: bool) -> None:
+        from multiprocessing.connection import wait
+
+        busy = [w for w in self.slots if w.seq is not None]
+        if not busy:
+            if block:  # nothing to wait for: a bug, not a hang
+                raise RuntimeError("internal: the SOR stream waits on no worker")
+            return
+        ready = wait(
+            [w.conn for w in busy] + [w.process.sentinel for w in busy], None if block else 0
+        )
+        for worker in busy:
+            assert worker.seq is not None
+            if worker.conn in ready:
+                try:
+                    seq, out = worker.conn.recv()
+                except (EOFError, OSError):
+                    pass  # it died: below
+                else:
+                    self.done[seq] = out
+                    worker.seq = None
+                    continue
+            if worker.conn in ready or worker.process.sentinel in ready:
+                self.done[worker.seq] = ([], self._died(worker))
+
+    def _died(self, worker: _Worker) -> RmfError:
+        from rmfcli.parallel import _death
+
+        worker.process.join(timeout=5)
+        self.slots.remove(worker)
+        worker.conn.close()
+        return RmfError(
+            f"a SOR worker process (pid {worker.process.pid}) died, {_death(worker.process)}: "
+            "out of memory? Fewer --workers need less"
+        )
+
+    def _stop(self) -> None:
+        """The end of the stream: every worker told to stop, and waited for."""
+        for worker in self.slots:
+            with contextlib.suppress(OSError):
+                worker.conn.send(None)
+        for worker in self.slots:
+            worker.process.join(timeout=5)
+
+    def _end(self) -> None:
+        """Whatever ended the stream (its end, an error, Ctrl-C, the caller closing it): no
+        worker outlives it. SIGTERM ends a worker without a word (it has no handler)."""
+        for worker in self.slots:
+            if worker.process.is_alive():
+                worker.process.terminate()
+        for worker in self.slots:
+            worker.process.join(timeout=5)
+            if worker.process.is_alive():
+                worker.process.kill()
+                worker.process.join()
+            worker.conn.close()
+        self.slots.clear()

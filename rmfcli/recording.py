@@ -127,7 +127,8 @@ class Recording(NamedTuple):
         planner_path: (P, 3) the stitched planner path in {w}, cut where the recording ends,
             or None.
         path_topic: the planner path topic, or None.
-        warnings: things the user should know (no poses, scans dropped, frames).
+        warnings: things the user should know (scans dropped, frames); no poses at all is
+            ``static``, which each user of the recording words itself.
         note: the bag's dataset note (the synthetic dataset says that it is synthetic).
         trajectories: other sensor trajectories to show beside the flown one, (name, (S, 3)
             metres in {w}): the recorded poses when the replay flies on estimated ones.
@@ -235,11 +236,7 @@ def load_recording(
         note = bag.info_text()
     counts = np.asarray(counts_list, dtype=np.int64)
     static = not poses.valid.any()
-    if static:
-        warnings.append(
-            f"{bag_path}: no sensor poses ({poses.source}); replaying a static sensor at the "
-            "identity, scans in time order"
-        )
+    if static:  # ``static`` says so; a replay and a map each word what it means for them
         T = np.repeat(np.eye(4)[None], len(stamps), axis=0)
         keep = np.ones(len(stamps), dtype=bool)
     else:

@@ -39,7 +39,6 @@ The last waypoint also needs ‖v‖ < 0.3 m/s, as in the evaluation worlds.
 from __future__ import annotations
 
 import math
-import re
 import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
@@ -63,6 +62,7 @@ from rmfcli.sor_cache import (
     sor_cache_file,
     sor_skipped_scans,
 )
+from rmfcli.waypoint_file import MAX_WAYPOINTS, read_waypoint_file
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -77,60 +77,6 @@ COLLISION_RADIUS_M = 0.22
 # a recording that flew faster than the RMF, near enough that a route passing the same place
 # twice does not jump ahead.
 NEAREST_POSE_WINDOW = 30
-# The limits of a world file (docs/worlds.md) hold for a replay's waypoints too: no more than
-# this many, none farther than this from the first recorded pose (their frame's origin) — a
-# waypoint 10⁹ m off would give the flight a time limit of centuries.
-MAX_WAYPOINTS = 10_000
-MAX_WAYPOINT_DISTANCE_M = 1_000.0
-
-
-# -- waypoint files -----------------------------------------------------------------------------
-
-
-def read_waypoint_file(path: str | Path) -> FloatArray:
-    """Waypoints of a ``--waypoints`` file (SPEC §10): one ``x y z`` or ``x,y,z`` a line.
-
-    ``#`` starts a comment; blank lines are skipped. Coordinates are in the frame of the bag's
-    first recorded sensor pose.
-
-    Returns:
-        (W, 3) metres.
-
-    Raises:
-        ConfigError: a missing or empty file, a bad line (with its number), more than
-            ``MAX_WAYPOINTS`` waypoints or one beyond ``MAX_WAYPOINT_DISTANCE_M`` on an axis.
-    """
-    path = Path(path)
-    if not path.is_file():
-        raise ConfigError(f"--waypoints {path}: no such file")
-    points: list[tuple[float, float, float]] = []
-    for number, line in enumerate(path.read_text(errors="replace").splitlines(), start=1):
-        text = line.split("#", 1)[0].strip()
-        if not text:
-            continue
-        parts = [p for p in re.split(r"[,\s]+", text) if p]
-        if len(parts) != 3:
-            raise ConfigError(
-                f"{path}:{number}: expected 3 numbers 'x y z' (or x,y,z), got {len(parts)}: "
-                f"{text!r}"
-            )
-        try:
-            xyz = tuple(float(p) for p in parts)
-        except ValueError:
-            raise ConfigError(f"{path}:{number}: not a number in {text!r}") from None
-        if not all(math.isfinite(v) for v in xyz):
-            raise ConfigError(f"{path}:{number}: coordinates must be finite, got {text!r}")
-        if max(abs(v) for v in xyz) > MAX_WAYPOINT_DISTANCE_M:
-            raise ConfigError(
-                f"{path}:{number}: {text!r} lies beyond {MAX_WAYPOINT_DISTANCE_M:g} m of the "
-                "first recorded pose; waypoints are metres in its frame"
-            )
-        if len(points) == MAX_WAYPOINTS:
-            raise ConfigError(f"{path}:{number}: more than {MAX_WAYPOINTS:,} waypoints")
-        points.append(xyz)  # type: ignore[arg-type]
-    if not points:
-        raise ConfigError(f"{path}: no waypoints (one 'x y z' per line, # for comments)")
-    return np.asarray(points, dtype=np.float64)
 
 
 def waypoints_along(polyline: npt.ArrayLike, spacing_m: float) -> FloatArray:
@@ -483,7 +429,7 @@ def run_replay(
     counts = recording.point_counts
     empty = np.flatnonzero(counts == 0)
     empty_used = len(set(empty.tolist()).intersection(scans_used))
-    warnings = [*recording.warnings, *scan_warnings(recording, settings.sor)]
+    warnings = [*replay_warnings(recording), *scan_warnings(recording, settings.sor)]
     warnings += extra.pop("warnings", [])
     if result.error is not None:
         warnings.append(f"the replay ended early, at {result.time_s:.1f} s: {result.error}")
@@ -537,6 +483,17 @@ def run_replay(
     }
 
 
+def replay_warnings(recording: Recording) -> list[str]:
+    """The recording's warnings as a replay words them."""
+    if not recording.static:
+        return list(recording.warnings)
+    static = (
+        f"{recording.source}: no sensor poses ({recording.pose_source}); replaying a static "
+        "sensor at the identity, scans in time order"
+    )
+    return [static, *recording.warnings]
+
+
 def _cloud_logger(env: ReplayEnv, recorder: Any) -> Callable[[int], None] | None:
     """After every ``recorder.cloud_every``-th step: the current recorded cloud in {w}, kept
     and removed points (the recorder logs the RMF's own view at each step)."""
@@ -568,13 +525,13 @@ def _map_env(
     from rmfcli.sim.world import MeshSolid
 
     t0 = time.perf_counter()
+    masks.fill()  # every scan is mapped: filtered on every core first, where there is a cache
     vmap = mapping.build_map(recording, masks, settings.map_voxel_m)
     start = recording.T_world_sensor[0, :3, 3]
     mesh = vmap.mesh(clear_of=np.vstack([start[None], waypoints]))
     build_s = time.perf_counter() - t0
-    fidelity = mapping.map_fidelity(
-        recording, masks, mesh.vertices, mesh.triangles, settings.map_voxel_m
-    )
+    # Against the voxels meshed: coarser than asked where the map would have had too many.
+    fidelity = mapping.map_fidelity(recording, masks, mesh.vertices, mesh.triangles, mesh.voxel_m)
     solid = MeshSolid(mesh.vertices, mesh.triangles, name=f"map of {Path(recording.source).name}")
     world = replay_world(recording, waypoints, obstacles=(solid,))
     config = replay_config(settings)
@@ -583,12 +540,9 @@ def _map_env(
         config.lidar_profile, config.lidar_backend, config.lidar_noise, config.features, threads=0
     )
     env = RmfEnv(config, sensor=lidar, world=world)
-    warnings = []
-    if recording.static:
-        warnings.append(
-            "the recording has no poses: the map holds only what the sensor saw from where it "
-            "stood, and flying away from there meets the unseen as free space"
-        )
+    # The map's own (a static sensor maps one place, points dropped), not the recording's again.
+    warnings = [w for w in vmap.warnings if w not in recording.warnings]
+    warnings += mapping.mesh_warnings(vmap, mesh)
     extra = {
         "map": {
             "voxel_m": settings.map_voxel_m,
@@ -644,7 +598,8 @@ def replay(
         options=source_options,
     )
     try:
-        for warning in recording.warnings:
+        before = replay_warnings(recording)
+        for warning in before:
             warn(warning)
         masks = SorMasks.of(recording, settings.sor, cached=use_cache)
         kwargs: dict[str, Any] = {"cloud_every": cloud_every} if cloud_every else {}
@@ -670,7 +625,7 @@ def replay(
         recording.close()
     if json_path is not None:
         write_json(json_path, finite(report))
-    for warning in report["warnings"][len(recording.warnings) :]:
+    for warning in report["warnings"][len(before) :]:
         warn(warning)
     return report
 

@@ -12,13 +12,13 @@ from __future__ import annotations
 import hashlib
 import json
 import time
+from collections.abc import Iterator
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 import numpy.typing as npt
 
-from rmfcli.filtering import SorParams, statistical_outlier_removal
+from rmfcli.filtering import SorParams, sor_masks, statistical_outlier_removal
 from rmfcli.recording import Recording
 
 CHUNK_SCANS = 256
@@ -115,6 +115,21 @@ class SorMasks:
             out.extend(i for i in range(chunk * CHUNK_SCANS, stop) if i not in have)
         return out
 
+    def fill(self, workers: int | None = None) -> int:
+        """Filter every scan the cache lacks, on ``workers`` cores (None: every one), into the
+        cache; returns how many. Without a cache there is nowhere to keep them: nothing."""
+        if self.cache_file is None or self.sor is None:
+            return 0
+        todo = self.missing()
+        t0 = time.perf_counter()
+        for index, mask in zip(
+            todo, _masks_of(self._recording, todo, self.sor, workers), strict=True
+        ):
+            self.put(index, mask)
+        self.save()
+        self.seconds += time.perf_counter() - t0
+        return len(todo)
+
     @property
     def computed(self) -> int:
         """Scans filtered in this run (not read from the cache)."""
@@ -188,8 +203,8 @@ def scan_warnings(recording: Recording, sor: SorParams | None) -> list[str]:
 
 
 def prefilter(path: Path, sor: SorParams | None = None, workers: int | None = None) -> int:
-    """Compute the SOR masks of every scan of ``path`` into the cache; returns how many were
-    new.
+    """Compute the SOR masks of every scan of ``path`` into the cache, on ``workers`` cores
+    (None: every one); returns how many were new.
 
     The bundled flight is generated once and replayed often (the demo, the benchmark): doing
     its default filtering at generation time, as a recording pipeline would store a filtered
@@ -201,18 +216,13 @@ def prefilter(path: Path, sor: SorParams | None = None, workers: int | None = No
     sor = sor or SorParams()
     recording = load_recording(path)
     try:
-        masks = SorMasks.of(recording, sor)
-        todo = masks.missing()
-        for index, mask in zip(todo, _masks_of(recording, todo, sor, workers), strict=True):
-            masks.put(index, mask)
-        masks.save()
+        return SorMasks.of(recording, sor).fill(workers)
     finally:
         recording.close()
-    return len(todo)
 
 
-def _masks_of(recording: Recording, indices: list[int], sor: SorParams, workers: int | None) -> Any:
-    """The keep masks of ``indices``' scans, in order (on ``workers`` processes where the
-    filtering module offers it)."""
-    clouds = (recording.clouds[i] for i in indices)
-    return (statistical_outlier_removal(c, sor).keep for c in clouds)
+def _masks_of(
+    recording: Recording, indices: list[int], sor: SorParams, workers: int | None
+) -> Iterator[Mask]:
+    """The keep masks of ``indices``' scans, in order, on ``workers`` cores."""
+    return sor_masks((recording.clouds[i] for i in indices), sor, workers)

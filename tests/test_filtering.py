@@ -1,15 +1,21 @@
-"""SOR equals its definition (a brute-force reference written here), for both semantics."""
+"""SOR equals its definition (a brute-force reference written here), for both semantics; a
+stream of clouds on worker processes equals one worker, bit for bit."""
 
 from __future__ import annotations
 
 import math
+import multiprocessing as mp
+import os
+import signal
+from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-from rmfcli.errors import ConfigError
-from rmfcli.filtering import SorParams, statistical_outlier_removal
+from rmfcli import filtering
+from rmfcli.errors import ConfigError, RmfError
+from rmfcli.filtering import SorParams, sor_masks, sor_results, statistical_outlier_removal
 
 
 def brute_force_sor(points: np.ndarray, k: int, n: float, semantics: str) -> np.ndarray:
@@ -141,3 +147,143 @@ def test_bad_parameters(kwargs: dict[str, object], message: str) -> None:
     with pytest.raises(ConfigError, match=message):
         SorParams(**kwargs)  # type: ignore[arg-type]
     assert SorParams(k=1, semantics="pcl").neighbourhood == 2
+
+
+# -- a stream of clouds on worker processes ------------------------------------------------
+
+
+def _stream(count: int = 14) -> list[np.ndarray]:
+    """Clouds of different sizes, with a small one (passed through), an empty one and NaNs."""
+    clouds = [_cloud(300 + 37 * i, seed=i) for i in range(count)]
+    clouds[3] = clouds[3][:10]
+    clouds[5] = np.empty((0, 3), np.float32)
+    clouds[7][::50] = np.nan
+    return clouds
+
+
+def _sor_workers() -> list[mp.process.BaseProcess]:
+    return [p for p in mp.active_children() if p.name == "rmfcli-sor"]
+
+
+def _same(a: filtering.SorResult, b: filtering.SorResult) -> bool:
+    return (
+        a.keep.dtype == b.keep.dtype
+        and a.keep.tobytes() == b.keep.tobytes()
+        and (a.valid, a.kept, a.filtered) == (b.valid, b.kept, b.filtered)
+        and np.array_equal([a.threshold], [b.threshold], equal_nan=True)
+    )
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(
+    "params",
+    [SorParams(k=8, std_ratio=0.5), SorParams(k=10, std_ratio=1.0, semantics="pcl")],
+    ids=["open3d", "scipy-pcl"],
+)
+def test_a_stream_on_workers_equals_one_worker_bit_for_bit(
+    monkeypatch: pytest.MonkeyPatch, params: SorParams
+) -> None:
+    monkeypatch.setattr(filtering, "CHUNK_POINTS", 700)  # about two clouds a chunk
+    clouds = _stream()
+    want = [statistical_outlier_removal(c, params) for c in clouds]
+    for workers in (1, 2, 3):
+        results = sor_results(iter(clouds), params, workers)
+        got = [next(results).result]
+        assert len(_sor_workers()) == (0 if workers == 1 else workers)  # really on workers
+        got += [s.result for s in results]
+        assert len(got) == len(want) and all(_same(a, b) for a, b in zip(want, got, strict=True))
+        assert _sor_workers() == []  # the stream's end ends them
+    masks = list(sor_masks(clouds, params, 2))
+    assert [m.tobytes() for m in masks] == [r.keep.tobytes() for r in want]
+
+
+@pytest.mark.slow
+def test_the_stream_reads_only_a_window_ahead_of_what_it_gave_back(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    monkeypatch.setattr(filtering, "CHUNK_POINTS", 1)  # one cloud a chunk
+    clouds = [_cloud(200, seed=i) for i in range(40)]
+    read = 0
+
+    def source() -> Iterator[np.ndarray]:
+        nonlocal read
+        for c in clouds:
+            read += 1
+            yield c
+
+    ahead = []
+    for i, scan in enumerate(sor_results(source(), SorParams(k=8), workers=2)):
+        ahead.append(read - i)
+        assert _same(scan.result, statistical_outlier_removal(clouds[i], SorParams(k=8)))
+        assert scan.seconds > 0
+    assert max(ahead) <= filtering.WINDOW_PER_WORKER * 2
+    assert max(ahead) >= 2  # it did read ahead, for both workers
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("workers", [1, 2])
+def test_an_error_comes_in_its_place_after_the_clouds_before_it(
+    monkeypatch: pytest.MonkeyPatch, workers: int
+) -> None:
+    monkeypatch.setattr(filtering, "CHUNK_POINTS", 500)
+    clouds = _stream()
+
+    def failing_source() -> Iterator[np.ndarray]:
+        yield from clouds[:9]
+        raise OSError("the bag ends mid-message")
+
+    results = sor_results(failing_source(), SorParams(k=8), workers)
+    for i in range(9):
+        assert _same(next(results).result, statistical_outlier_removal(clouds[i], SorParams(k=8)))
+    with pytest.raises(OSError, match="mid-message"):
+        next(results)
+    # A cloud SOR refuses, on a worker: the same exception, in the same place.
+    bad = [*clouds[:4], np.zeros((10, 2), np.float32), *clouds[4:]]
+    results = sor_results(bad, SorParams(k=8), workers)
+    assert len([next(results) for _ in range(4)]) == 4
+    with pytest.raises(ValueError, match=r"points must be \(M, 3\)"):
+        next(results)
+    assert _sor_workers() == []
+
+
+@pytest.mark.slow
+def test_a_dead_worker_is_an_error_and_closing_early_ends_the_workers(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    monkeypatch.setattr(filtering, "CHUNK_POINTS", 1)
+    clouds = [_cloud(3000, seed=i) for i in range(30)]
+    results = sor_results(clouds, SorParams(k=8), workers=2)
+    next(results)
+    for p in _sor_workers():
+        os.kill(p.pid or 0, signal.SIGKILL)
+    with pytest.raises(RmfError, match=r"SOR worker process .* died, killed by SIGKILL"):
+        for _ in results:
+            pass
+    assert _sor_workers() == []
+    results = sor_results(clouds, SorParams(k=8), workers=2)
+    next(results)
+    assert len(_sor_workers()) == 2
+    results.close()
+    assert _sor_workers() == []
+
+
+def test_one_chunk_in_all_is_filtered_here_and_bad_workers_are_refused_at_once() -> None:
+    clouds = _stream()[:4]
+    results = sor_results(clouds, SorParams(k=8), workers=4)
+    assert [r.result.kept for r in results] == [
+        statistical_outlier_removal(c, SorParams(k=8)).kept for c in clouds
+    ]
+    assert _sor_workers() == []
+    for bad in (0, -1, True, 1.5):
+        with pytest.raises(ConfigError, match="--workers must be a whole number ≥ 1"):
+            sor_results(clouds, workers=bad)  # type: ignore[arg-type]
+    assert filtering.resolve_workers(None) >= 1
+
+
+def test_threads_do_not_change_the_result() -> None:
+    pts = _cloud(3000, seed=11)
+    for backend in ("open3d", "scipy"):
+        p = SorParams(backend=backend)
+        assert _same(
+            statistical_outlier_removal(pts, p), statistical_outlier_removal(pts, p, threads=1)
+        )

@@ -22,6 +22,7 @@ from rmfcli.sim.generate import (
     generate,
     generate_world,
 )
+from rmfcli.sim.mesh import world_extent
 from rmfcli.sim.world import Box, Cylinder, MeshSolid
 from rmfcli.sim.world_file import check_world, load_world
 
@@ -89,7 +90,7 @@ def test_world_is_valid(kind: str, difficulty: float) -> None:
     points = np.vstack([w.spawn, w.waypoint_array()])
     assert world_distance(points, w).min() >= WAYPOINT_CLEARANCE_M
     # Far outside the carved passages is rock.
-    lo, _ = w.extent()
+    lo, _ = world_extent(w)
     assert world_distance(lo - 5.0, w)[0] < 0.0
     assert len(g.rock.triangles) <= 150_000
 
@@ -140,7 +141,7 @@ def test_kinds_have_their_shape() -> None:
     assert 30.0 - 1e-6 <= tunnel.route_s[-1] <= 61.0
     mine = generated("mine", 0.0)
     assert mine.layout.pillars and len(mine.layout.chambers) == 2
-    lo, hi = mine.world.extent()
+    lo, hi = world_extent(mine.world)
     assert 25.0 <= max(hi[:2] - lo[:2]) <= 60.0
     shaft = generated("shaft", 0.0)
     z = shaft.world.waypoint_array()[:, 2]

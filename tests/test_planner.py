@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from rmfcli.sim.clearance import world_distance
+from rmfcli.sim.mesh import world_extent
 from rmfcli.sim.planner import (
     BOUNDS_PAD_M,
     CLEARANCE_CAP_M,
@@ -102,7 +103,7 @@ def test_clearance_is_world_distance_at_every_cell() -> None:
 
 
 def test_grid_covers_the_world_from_the_floor_to_its_top(doorway_grid: PassageGrid) -> None:
-    lo, hi = doorway_world().extent()
+    lo, hi = world_extent(doorway_world())
     top = doorway_grid.origin + np.asarray(doorway_grid.shape) * doorway_grid.resolution_m
     assert doorway_grid.origin[2] == 0.0  # nothing below the floor
     assert top[2] == pytest.approx(hi[2], abs=doorway_grid.resolution_m)  # nothing over the roof

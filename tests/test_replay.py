@@ -326,3 +326,23 @@ def test_without_a_controller_the_shipped_policy_flies_from_any_folder_or_the_fi
     monkeypatch.setattr(rmfcli.policies, "shipped_policy", lambda name: tmp_path / "gone.pt")
     assert default_controller(None, None) == (None, "potential-field")
     assert "missing from this installation" in capsys.readouterr().err
+
+
+def test_real_vlp16_room_in_map_mode_flies_a_loop(real_data: Path, tmp_path: Path) -> None:
+    """The room mapped from the static VLP-16 (its four revolutions at the identity), and the
+    shipped policy flying a loop 0.6 m above the sensor through it, in the map."""
+    bag = real_data / "nebula_vlp16" / "vlp16_indoor_points_ros1.bag"
+    wp = tmp_path / "loop.txt"
+    wp.write_text("# sensor frame\n0.75 0 0.6\n0 0.75 0.6\n-0.75 0 0.6\n0 -0.75 0.6\n0.75 0 0.6\n")
+    out = tmp_path / "room.json"
+    res = CliRunner().invoke(
+        cli,
+        ["replay", str(bag), "--policy", "oa", "--sensor", "map", "--waypoints", str(wp),
+         "--json", str(out)],
+    )  # fmt: skip
+    assert res.exit_code == 0, res.output
+    assert "the map holds only what the sensor saw from one place" in res.output
+    r = json.loads(out.read_text())
+    assert r["sensor"] == "map" and r["static_sensor"] and r["map"]["voxels"] > 500
+    assert r["waypoints_reached"] == r["waypoints_total"] == 5 and r["collisions"] == 0
+    assert 0.22 < r["min_clearance"] < 1.0  # a cluttered room: obstacles within a metre

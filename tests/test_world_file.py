@@ -13,6 +13,7 @@ from click.testing import CliRunner
 from rmfcli.cli import cli
 from rmfcli.errors import WorldError
 from rmfcli.sim.clearance import world_distance
+from rmfcli.sim.mesh import world_extent
 from rmfcli.sim.world import FLOOR_SINK_M, Box, Cylinder, Pyramid, World
 from rmfcli.sim.world_file import (
     bundled_worlds,
@@ -219,7 +220,7 @@ def test_bundled_world_is_valid(name: str) -> None:
     assert steps.min() >= 2.0 and steps.max() <= 5.5
     # The floor lies under everything, and every wall reaches into it.
     assert world.floor_size is not None
-    lo, hi = world.extent()
+    lo, hi = world_extent(world)
     assert -lo[0] <= 0.5 * world.floor_size[0] + 1e-9 and hi[0] <= 0.5 * world.floor_size[0]
     assert -lo[1] <= 0.5 * world.floor_size[1] + 1e-9 and hi[1] <= 0.5 * world.floor_size[1]
     walls = [o for o in world.obstacles if isinstance(o, Box) and o.size[2] >= 8.0]

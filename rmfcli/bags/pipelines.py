@@ -10,10 +10,10 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import json
-import time
-from collections.abc import Callable
+from collections import deque
+from collections.abc import Callable, Generator, Iterable, Iterator
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 import numpy as np
 
@@ -30,13 +30,22 @@ from rmfcli.bags.records import (
 from rmfcli.bags.writer import BagCopy, check_output_name
 from rmfcli.errors import BagError
 from rmfcli.features import FeatureParams, pointcloud_features
-from rmfcli.filtering import SorParams, resolve_backend, statistical_outlier_removal
+from rmfcli.filtering import (
+    ScanSor,
+    SorParams,
+    SorResult,
+    resolve_backend,
+    resolve_workers,
+    sor_results,
+    statistical_outlier_removal,
+)
 from rmfcli.geometry import transform_points
 from rmfcli.outputs import atomic_path, check_distinct
 from rmfcli.pointcloud2 import DATATYPES, decode, select_records
 from rmfcli.sources.base import Source
 
 Progress = Callable[[int, int], None]
+T = TypeVar("T")
 
 
 def _no_progress(done: int, total: int) -> None:
@@ -304,18 +313,22 @@ def filter_bag(
     *,
     cloud_topic: str | None = None,
     record: Path | None = None,
+    workers: int | None = None,
     progress: Progress = _no_progress,
 ) -> dict[str, Any]:
     """SOR on every cloud of ``bag``; write the result to ``out`` (same format, or ``.npz``).
 
     In a bag output every other topic is copied unchanged and each filtered cloud keeps its
-    header and fields, becoming unorganised (height 1) with only the kept records.
+    header and fields, becoming unorganised (height 1) with only the kept records. The SOR
+    runs on ``workers`` cores (``rmfcli.filtering.sor_results``: None, every core; 1, this
+    process); the outputs are the same, byte for byte, whatever their number.
 
     Returns:
-        ``{"input", "output", "cloud_topic", "sor", "backend", "points_in", "points_kept",
-        "ms_per_scan", "scans": [{"stamp_ns", "points_in", "points_kept", "ms", "filtered"}]}``;
-        points are valid points only.
+        ``{"input", "output", "cloud_topic", "sor", "backend", "workers", "points_in",
+        "points_kept", "ms_per_scan", "scans": [{"stamp_ns", "points_in", "points_kept", "ms",
+        "filtered"}]}``; points are valid points only, ``ms`` a scan's SOR on one core.
     """
+    workers = resolve_workers(workers)
     check_distinct({"input": bag.path}, {"output": out, "recording": record})
     topic = bag.cloud_topic(cloud_topic)
     npz = out.suffix == ".npz"
@@ -325,7 +338,7 @@ def filter_bag(
                 f"-o {out}: the clouds of {bag.path} ({topic}) were decoded, not stored as "
                 "PointCloud2, so the filtered clouds go to an .npz file"
             )
-        return _filter_to_npz(bag, topic, params, out, record, progress)
+        return _filter_to_npz(bag, topic, params, out, record, workers, progress)
     check_output_name(bag, out)
     total = bag.topics[topic].count
     scans: list[dict[str, Any]] = []
@@ -340,14 +353,23 @@ def filter_bag(
                 f"SOR k={params.k} n={params.std_ratio} ({params.semantics}) of {bag.path}",
             )
         copy = None if npz else BagCopy(bag, tmp_out)
-        for raw in bag.raw_messages(None if not npz else [topic]):
-            if raw.topic != topic:
+
+        def messages() -> Iterator[tuple[tuple[Any, Any, Any], Any]]:
+            for raw in bag.raw_messages(None if not npz else [topic]):
+                if raw.topic != topic:
+                    yield (raw, None, None), None
+                    continue
+                cloud, msg = bag.decode_cloud(raw, keep_fields=False)
+                yield (raw, cloud, msg), cloud.points
+
+        stream = stack.enter_context(contextlib.closing(_sor_in_order(messages(), params, workers)))
+        for (raw, cloud, msg), scan in stream:
+            if scan is None:
                 if copy is not None:
                     copy.write(raw)
                 continue
-            cloud, msg = bag.decode_cloud(raw, keep_fields=False)
             frame = cloud.frame_id
-            res = _filter_scan(cloud, params, scans)
+            res = _scan_row(cloud, scan, scans)
             kept_pts = cloud.points[res.keep]
             removed_pts = cloud.points[~res.keep]
             recorder.log_scan(cloud.stamp_ns, cloud.frame_id, kept_pts, removed_pts)
@@ -372,7 +394,9 @@ def filter_bag(
         else:
             _save_filtered_npz(tmp_out, arrays, frame, params)
         recorder.close()
-    return _filter_report(bag.path, out, "npz" if npz else bag.format, topic, params, scans)
+    return _filter_report(
+        bag.path, out, "npz" if npz else bag.format, topic, params, workers, scans
+    )
 
 
 def _filter_to_npz(
@@ -381,6 +405,7 @@ def _filter_to_npz(
     params: SorParams,
     out: Path,
     record: Path | None,
+    workers: int,
     progress: Progress,
 ) -> dict[str, Any]:
     """``filter_bag`` for clouds that were never PointCloud2 messages: .npz output only."""
@@ -396,9 +421,12 @@ def _filter_to_npz(
                 stack.enter_context(atomic_path(record)),
                 f"SOR k={params.k} n={params.std_ratio} ({params.semantics}) of {src.path}",
             )
-        for cloud in src.clouds(topic, keep_fields=False):
+        clouds = ((cloud, cloud.points) for cloud in src.clouds(topic, keep_fields=False))
+        stream = stack.enter_context(contextlib.closing(_sor_in_order(clouds, params, workers)))
+        for cloud, scan in stream:
+            assert scan is not None  # every record is a cloud
             frame = cloud.frame_id
-            res = _filter_scan(cloud, params, scans)
+            res = _scan_row(cloud, scan, scans)
             kept_pts, removed_pts = cloud.points[res.keep], cloud.points[~res.keep]
             recorder.log_scan(cloud.stamp_ns, cloud.frame_id, kept_pts, removed_pts)
             arrays["stamps"].append(cloud.stamp_ns)
@@ -407,21 +435,44 @@ def _filter_to_npz(
             progress(len(scans), total)
         _save_filtered_npz(tmp_out, arrays, frame, params)
         recorder.close()
-    return _filter_report(src.path, out, "npz", topic, params, scans)
+    return _filter_report(src.path, out, "npz", topic, params, workers, scans)
 
 
-def _filter_scan(cloud: Any, params: SorParams, scans: list[dict[str, Any]]) -> Any:
-    """SOR of one decoded cloud; its row (stamp, points in and kept, milliseconds) is appended
-    to ``scans``."""
-    t0 = time.perf_counter()
-    res = statistical_outlier_removal(cloud.points, params)
-    ms = (time.perf_counter() - t0) * 1e3
+def _sor_in_order(
+    records: Iterable[tuple[T, Any]], params: SorParams, workers: int
+) -> Generator[tuple[T, ScanSor | None], None, None]:
+    """``records`` — (record, its (M, 3) points or None) — given back in their order, each
+    with the SOR of its points (None for a record without), the SOR on ``workers`` cores. The
+    records read ahead for the workers wait here, so the memory stays bounded by their window."""
+    pending: deque[tuple[T, bool]] = deque()
+
+    def clouds() -> Iterator[Any]:
+        for record, points in records:
+            pending.append((record, points is not None))
+            if points is not None:
+                yield points
+
+    with contextlib.closing(sor_results(clouds(), params, workers)) as results:
+        for scan in results:
+            record, is_cloud = pending.popleft()
+            while not is_cloud:
+                yield record, None
+                record, is_cloud = pending.popleft()
+            yield record, scan
+    while pending:
+        yield pending.popleft()[0], None
+
+
+def _scan_row(cloud: Any, scan: ScanSor, scans: list[dict[str, Any]]) -> SorResult:
+    """The SOR of one decoded cloud, its row (stamp, points in and kept, milliseconds on one
+    core) appended to ``scans``."""
+    res = scan.result
     scans.append(
         {
             "stamp_ns": cloud.stamp_ns,
             "points_in": res.valid,
             "points_kept": res.kept,
-            "ms": round(ms, 3),
+            "ms": round(scan.seconds * 1e3, 3),
             "filtered": res.filtered,
         }
     )
@@ -434,9 +485,10 @@ def _filter_report(
     fmt: str,
     topic: str,
     params: SorParams,
+    workers: int,
     scans: list[dict[str, Any]],
 ) -> dict[str, Any]:
-    """The report of one ``filter`` run over ``scans`` (``_filter_scan``'s rows)."""
+    """The report of one ``filter`` run over ``scans`` (``_scan_row``'s rows)."""
     pin = sum(s["points_in"] for s in scans)
     pkept = sum(s["points_kept"] for s in scans)
     return {
@@ -446,6 +498,7 @@ def _filter_report(
         "cloud_topic": topic,
         "sor": params.to_dict(),
         "backend": resolve_backend(params),
+        "workers": workers,
         "points_in": pin,
         "points_kept": pkept,
         "kept_fraction": round(pkept / pin, 6) if pin else 0.0,

@@ -10,8 +10,8 @@ from typing import Any
 
 import click
 
-from rmfcli.cli import cli, output_file, user_errors
 from rmfcli.commands import options as opt
+from rmfcli.commands.base import cli, output_file, user_errors
 from rmfcli.commands.source_options import poses_option, reader_options, source_options
 
 BAG_ARG = click.argument("bag", required=False, type=click.Path(path_type=Path))
@@ -244,6 +244,13 @@ def _print_inspect(info: dict[str, Any]) -> None:
     callback=output_file(),
     help="Write the summary as JSON.",
 )
+@click.option(
+    "--workers",
+    type=opt.WORKERS,
+    default=None,
+    help="Worker processes the SOR runs on, one core each [default: every core; 1 filters in "
+    "this process, on one core]. The output is the same whatever the number.",
+)
 @CLOUD_TOPIC
 @reader_options
 @user_errors
@@ -255,6 +262,7 @@ def filter_cmd(
     output: Path | None,
     record: Path | None,
     json_out: Path | None,
+    workers: int | None,
     cloud_topic: str | None,
     meta: Path | None,
     rate_hz: float | None,
@@ -263,7 +271,8 @@ def filter_cmd(
     """Statistical outlier removal on every cloud of BAG (default: the bundled mine dataset).
 
     Writes a bag of the same format with the filtered clouds and every other topic copied
-    unchanged (or an .npz), and prints scans, points in, points kept and ms per scan.
+    unchanged (or an .npz), and prints scans, points in, points kept and ms per scan. The SOR
+    runs on every core (--workers); the output is the same, byte for byte, on any number.
     """
     from rmfcli.bags.pipelines import filter_bag
     from rmfcli.filtering import SorParams
@@ -284,7 +293,13 @@ def filter_cmd(
         _progress("filter") as update,
     ):
         summary = filter_bag(
-            b, params, output, cloud_topic=cloud_topic, record=record, progress=update
+            b,
+            params,
+            output,
+            cloud_topic=cloud_topic,
+            record=record,
+            workers=workers,
+            progress=update,
         )
     if json_out is not None:
         write_json(json_out, summary)
@@ -292,7 +307,8 @@ def filter_cmd(
     click.echo(
         f"{len(summary['scans'])} scans, {pin} points in, {pk} kept "
         f"({100 * pk / max(pin, 1):.1f} %), "
-        f"{summary['ms_per_scan']:.1f} ms per scan ({summary['backend']}) → {summary['output']}"
+        f"{summary['ms_per_scan']:.1f} ms per scan ({summary['backend']}, one core each, "
+        f"{summary['workers']} at once) → {summary['output']}"
     )
     if record is not None:
         click.echo(f"recording: {record}")
@@ -409,7 +425,7 @@ def dataset_group() -> None:
     "--duration",
     type=opt.DURATION_S,
     default=None,
-    help="Seconds of flight (default: the whole path).",
+    help="Seconds of flight [default: 30]; longer than the route's ~146 s lap flies it again.",
 )
 @click.option("--force", is_flag=True, help="Regenerate even if the cached bag exists.")
 @user_errors

@@ -9,8 +9,8 @@ from typing import TYPE_CHECKING, Any
 
 import click
 
-from rmfcli.cli import cli, output_file, user_errors
 from rmfcli.commands import options as opt
+from rmfcli.commands.base import cli, output_file, user_errors
 from rmfcli.commands.source_options import poses_option, reader_options, source_options
 from rmfcli.suites import SUITES
 
@@ -507,7 +507,7 @@ def _print_evaluation(report: dict[str, Any]) -> None:
 @click.option(
     "--voxel",
     "voxel_m",
-    type=float,
+    type=opt.VOXEL_M,
     default=0.1,
     show_default=True,
     help="Voxel size of --sensor map's map, metres.",
@@ -703,17 +703,33 @@ def _print_replay(r: dict[str, Any]) -> None:
         "distance to the reference path",
         f"mean {_fmt(r['mean_path_deviation'])} m, max {_fmt(r['max_path_deviation'])} m",
     )
+    in_map = r.get("sensor") == "map"
     table.add_row(
-        "smallest distance to a recorded point",
+        "smallest LiDAR range to the map" if in_map else "smallest distance to a recorded point",
         "— (no point seen)" if r["min_clearance"] is None else f"{r['min_clearance']:.3f} m",
     )
     times = ", ".join(f"{t:.1f}" for t in r["collision_times_s"][:8])
     more = " …" if len(r["collision_times_s"]) > 8 else ""
     table.add_row(
-        f"would-be collisions (< {r['collision_radius_m']} m)",
+        "collisions with the map"
+        if in_map
+        else f"would-be collisions (< {r['collision_radius_m']} m)",
         f"{r['collisions']} steps" + (f" at {times}{more} s" if r["collisions"] else ""),
     )
-    table.add_row("scans used / in the bag", f"{r['scans_used']}/{r['scans']}")
+    if in_map:
+        m, f = r["map"], r["fidelity"]
+        table.add_row(
+            "map",
+            f"{m['voxels']:,} voxels of {m['voxel_m']:g} m, {m['triangles']:,} triangles, "
+            f"{m['build_s']:.1f} s; {m['lidar_profile']} simulated",
+        )
+        share = f["share_within_voxel"]
+        table.add_row(
+            "map fidelity (recorded points within a voxel of the map's scan)",
+            "—" if share is None else f"{100 * share:.1f} %",
+        )
+    else:
+        table.add_row("scans used / in the bag", f"{r['scans_used']}/{r['scans']}")
     if r["empty_scans"]:
         table.add_row(
             "scans with no valid point (used / in the bag)",

@@ -48,6 +48,11 @@ MAX_DURATION_S = 3_600.0
 # LiDAR corruption (--lidar-noise): a range error above 1 m or returns from beyond 100 m are
 # no sensor's.
 MAX_RANGE_NOISE_M = 1.0
+# Map voxels (rmfcli.mapping.MIN_VOXEL_M / MAX_VOXEL_M, kept light: a test keeps them equal):
+# finer than 1 cm is below any LiDAR's noise, coarser than 10 m says nothing an RMF could use.
+MIN_VOXEL_M = 0.01
+MAX_VOXEL_M = 10.0
+MAX_FIDELITY_EVERY = 10_000
 MAX_MIST_RANGE_M = 100.0
 
 
@@ -167,6 +172,8 @@ WAYPOINT_CLEARANCE_M = Real(0.0, MAX_WAYPOINT_CLEARANCE_M, lo_open=True)
 WAYPOINT_SPACING_M = Real(MIN_WAYPOINT_SPACING_M, MAX_WAYPOINT_SPACING_M)
 DURATION_S = Real(0.0, MAX_DURATION_S, lo_open=True)
 DIFFICULTY = Real(0.0, 1.0)
+VOXEL_M = Real(MIN_VOXEL_M, MAX_VOXEL_M)
+FIDELITY_EVERY = count(1, MAX_FIDELITY_EVERY)
 
 # --lidar-noise KEY=VALUE: the key's LidarNoise field and its limits (checked in
 # ``fly_commands.parse_lidar_noise``, where the text is taken apart).
@@ -199,7 +206,9 @@ LIMITS: list[tuple[str, str, click.IntRange | click.FloatRange, str]] = [
     ("--epochs (train)", "2,000 steps", EPOCHS, "as --steps"),
     ("--num-envs (train)", "processes", NUM_ENVS, "one process each"),
     ("--demo-steps (train)", "transitions", DEMO_STEPS, "0: no demonstrations"),
-    ("--workers (evaluate, train --seeds)", "processes", WORKERS, "default: every core"),
+    ("--workers (evaluate, train --seeds, filter)", "processes", WORKERS, "default: every core"),
+    ("--voxel (map, replay --sensor map)", "m", VOXEL_M, "finer than any LiDAR's noise"),
+    ("--fidelity-every (map)", "poses", FIDELITY_EVERY, ""),
     ("--spawn-jitter (evaluate)", "m", SPAWN_JITTER_M, "the worlds span 10–40 m"),
     ("--waypoint-clearance (evaluate)", "m", WAYPOINT_CLEARANCE_M, "no passage is wider"),
     ("--waypoint-spacing (replay)", "m", WAYPOINT_SPACING_M, "below: closer than the RMF's size"),

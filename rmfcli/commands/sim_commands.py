@@ -6,8 +6,8 @@ from pathlib import Path
 
 import click
 
-from rmfcli.cli import cli, output_file, user_errors
 from rmfcli.commands import options as opt
+from rmfcli.commands.base import cli, output_file, user_errors
 
 
 @cli.command()
@@ -78,7 +78,7 @@ def demo(policy_path: Path | None, record_path: Path) -> None:
 @click.option("--quick", is_flag=True, help="Fewer repeats (for a smoke test).")
 @click.option(
     "--only",
-    type=click.Choice(["parallel"]),
+    type=click.Choice(["parallel", "sor-workers", "closed-loop"]),  # rmfcli.bench.ONLY_SECTIONS
     default=None,
     help="Measure this section alone; its figures replace that section of the --out JSON "
     "(the others stay as they were measured) and the Markdown is written from the result.",
@@ -96,16 +96,15 @@ def bench(
     from rmfcli.outputs import check_distinct
 
     check_distinct({}, {"--out": json_path, "--markdown": markdown_path})
-    if only == "parallel":
-        from rmfcli.bench_parallel import bench_parallel, merge_into
+    if only is not None:
+        from rmfcli.bench import measure_section
+        from rmfcli.bench_parallel import merge_into
 
-        section = bench_parallel(episodes=8 if quick else 30, rounds=1 if quick else 2)
+        section, rows = measure_section(only, quick)
         result = merge_into(json_path, only, section)
         if "raycasting" not in result:  # no whole report to merge into: this section alone
-            from rmfcli.bench_parallel import markdown_rows
-
             write(result, json_path, None)
-            click.echo("\n".join(markdown_rows(section)))
+            click.echo("\n".join(rows))
             return
     else:
         result = run_all(quick=quick)

@@ -9,8 +9,8 @@ from typing import TYPE_CHECKING, Any
 
 import click
 
-from rmfcli.cli import cli, fail, user_errors
 from rmfcli.commands import options as opt
+from rmfcli.commands.base import cli, fail, user_errors
 
 if TYPE_CHECKING:
     from rmfcli.parallel import Failure

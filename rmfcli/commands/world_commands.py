@@ -9,8 +9,8 @@ from typing import TYPE_CHECKING, Any
 
 import click
 
-from rmfcli.cli import cli, output_file, user_errors
 from rmfcli.commands import options as opt
+from rmfcli.commands.base import cli, output_file, user_errors
 
 if TYPE_CHECKING:
     from rmfcli.sim.world import World
@@ -29,9 +29,10 @@ def world_summary(world: World) -> dict[str, Any]:
     import numpy as np
 
     from rmfcli.sim.clearance import world_distance
+    from rmfcli.sim.mesh import world_extent
     from rmfcli.sim.world import MeshSolid
 
-    lo, hi = world.extent()
+    lo, hi = world_extent(world)
     pts = np.vstack([np.asarray(world.spawn, dtype=np.float64)[None], world.waypoint_array()])
     clearance = world_distance(pts, world)
     counts = Counter(

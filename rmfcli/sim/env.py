@@ -26,6 +26,7 @@ from rmfcli.rewards import RewardParams, goal_reached, oa_reward, tracking_rewar
 from rmfcli.sim import course
 from rmfcli.sim.lidar import BACKENDS, Lidar, LidarNoise
 from rmfcli.sim.lidar_profiles import get_profile
+from rmfcli.sim.mesh import world_extent
 from rmfcli.sim.physics import PhysicsWorld
 from rmfcli.sim.randomisation import NO_RANDOMISATION, EpisodeDraw, Randomisation
 from rmfcli.sim.sensors import Reading, Sensor, SimulatedLidar
@@ -246,7 +247,7 @@ class RmfEnv(gym.Env[npt.NDArray[np.float32], npt.NDArray[np.float32]]):
         self.sensor.set_world(world)
         self.world = world
         if self._fixed_world is not None or self._confined:
-            lo, hi = world.extent()
+            lo, hi = world_extent(world)
             self._world_bounds = (lo - WORLD_BOUNDS_MARGIN_M, hi + WORLD_BOUNDS_MARGIN_M)
         if self.config.privileged_expert:
             from rmfcli.sim.planner import PassageGrid

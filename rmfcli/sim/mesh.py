@@ -154,3 +154,18 @@ def world_mesh(world: World) -> Mesh:
         tris.append(t + offset)
         offset += len(v)
     return np.concatenate(verts), np.concatenate(tris).astype(np.int32)
+
+
+def world_extent(world: World) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
+    """Axis-aligned bounds (lo, hi) of ``world``'s obstacles (their meshes), floor, spawn and
+    waypoints, metres, {w}.
+
+    Here rather than a ``World`` method: a world is a record of solids and knows nothing of
+    their meshes (this module builds them from it, so the dependency runs one way).
+    """
+    pts = [np.asarray([world.spawn], dtype=np.float64), world.waypoint_array()]
+    vertices, _ = world_mesh(world)
+    if len(vertices):
+        pts.append(vertices)
+    allpts = np.concatenate([p for p in pts if len(p)])
+    return allpts.min(axis=0), allpts.max(axis=0)

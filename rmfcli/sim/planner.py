@@ -35,6 +35,7 @@ from scipy import ndimage, sparse
 from scipy.sparse import csgraph
 
 from rmfcli.sim.clearance import world_distance
+from rmfcli.sim.mesh import world_extent
 from rmfcli.sim.world import World
 
 FloatArray = npt.NDArray[np.float64]
@@ -76,7 +77,7 @@ def _grid_bounds(world: World, resolution_m: float) -> tuple[FloatArray, FloatAr
     """(lo, hi) of the grid, metres, {w}: the extent padded sideways, cut at the floor and at
     the extent's top (nothing is gained by flying above everything, and a roofed tunnel would
     otherwise get a path over its roof)."""
-    extent_lo, extent_hi = world.extent()
+    extent_lo, extent_hi = world_extent(world)
     lo = extent_lo - BOUNDS_PAD_M
     hi = extent_hi + BOUNDS_PAD_M
     if world.floor_size is not None:

@@ -41,6 +41,7 @@ import numpy.typing as npt
 
 from rmfcli.errors import WorldError
 from rmfcli.sim.clearance import obstacle_distance, signed_distance
+from rmfcli.sim.mesh import world_extent
 from rmfcli.sim.world import Obstacle, World
 
 FloatArray = npt.NDArray[np.float64]
@@ -210,7 +211,7 @@ def collision_free_waypoints(
         z_lo = max(z_lo, 0.0)
     z_hi = float(route[:, 2].max()) + max_climb_m
     if world.obstacles or world.floor_size is not None:
-        ext_lo, ext_hi = world.extent()
+        ext_lo, ext_hi = world_extent(world)
     else:
         ext_lo, ext_hi = route.min(axis=0) - search_margin_m, route.max(axis=0) + search_margin_m
     bounds = (

@@ -204,14 +204,3 @@ class World:
     def waypoint_array(self) -> npt.NDArray[np.float64]:
         """(M, 3) waypoints, metres, {w}."""
         return np.asarray(self.waypoints, dtype=np.float64).reshape(-1, 3)
-
-    def extent(self) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
-        """Axis-aligned bounds (lo, hi) of the obstacles, floor, spawn and waypoints, metres."""
-        from rmfcli.sim.mesh import world_mesh
-
-        pts = [np.asarray([self.spawn]), self.waypoint_array()]
-        vertices, _ = world_mesh(self)
-        if len(vertices):
-            pts.append(vertices)
-        allpts = np.concatenate([p for p in pts if len(p)])
-        return allpts.min(axis=0), allpts.max(axis=0)

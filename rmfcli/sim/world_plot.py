@@ -24,7 +24,7 @@ from typing import TYPE_CHECKING, Any, NamedTuple
 import numpy as np
 import numpy.typing as npt
 
-from rmfcli.sim.mesh import cylinder_mesh, obstacle_mesh, pyramid_vertices
+from rmfcli.sim.mesh import cylinder_mesh, obstacle_mesh, pyramid_vertices, world_extent
 from rmfcli.sim.world import Box, Cylinder, MeshSolid, Obstacle, World
 
 if TYPE_CHECKING:
@@ -217,7 +217,7 @@ def _draw_cavity_top(ax: Axes, mesh: MeshSolid, shading: Any, world: World) -> N
     floor = v[nz > FLOOR_NORMAL_Z]
     if not len(floor):
         return
-    lo, hi = world.extent()
+    lo, hi = world_extent(world)
     raster = _Raster.over(lo[:2] - 1.0, hi[:2] + 1.0)
     pts, _ = _triangle_samples(floor, 0.7 * raster.pixel_m)
     row, col = raster.pixels(pts[:, :2])
@@ -329,7 +329,7 @@ def draw_world(ax: Axes, world: World, number_waypoints: bool = True) -> Any:
     ax.set_aspect("equal")
     ax.set_xlabel("x [m]")
     ax.set_ylabel("y [m]")
-    lo, hi = world.extent()
+    lo, hi = world_extent(world)
     pad = 1.0
     ax.set_xlim(lo[0] - pad, hi[0] + pad)
     ax.set_ylim(lo[1] - pad, hi[1] + pad)
@@ -338,7 +338,7 @@ def draw_world(ax: Axes, world: World, number_waypoints: bool = True) -> Any:
 
 def side_axis(world: World) -> int:
     """The horizontal axis a side view looks along: 0 (x) or 1 (y), the longer extent."""
-    lo, hi = world.extent()
+    lo, hi = world_extent(world)
     return 0 if hi[0] - lo[0] >= hi[1] - lo[1] else 1
 
 
@@ -358,7 +358,7 @@ def draw_side(
     import matplotlib.colors as mcolors
     from matplotlib.patches import Polygon
 
-    lo, hi = world.extent()
+    lo, hi = world_extent(world)
     for o in world.obstacles:
         if is_cavity(o):
             assert isinstance(o, MeshSolid)
@@ -462,7 +462,7 @@ def plot_world(
 
     if side_view is None:
         side_view = any(isinstance(o, MeshSolid) for o in world.obstacles)
-    lo, hi = world.extent()
+    lo, hi = world_extent(world)
     span = np.maximum(hi - lo, 1.0)
     height_in = min(max(width_in * span[1] / span[0], 3.0), 9.0) + 0.6
     axis = side_axis(world)

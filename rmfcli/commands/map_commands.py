@@ -1,0 +1,190 @@
+"""``rmfcli map``: a voxel map of a recording, written as a mesh world the simulator flies."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import click
+
+from rmfcli.commands import options as opt
+from rmfcli.commands.base import cli, output_file, user_errors
+from rmfcli.commands.data_commands import BAG_ARG, CLOUD_TOPIC, SOR_K, SOR_N, SOR_SEM
+from rmfcli.commands.source_options import poses_option, reader_options, source_options
+
+
+@cli.command("map")
+@BAG_ARG
+@click.option(
+    "-o",
+    "--output",
+    type=click.Path(dir_okay=False, path_type=Path),
+    required=True,
+    callback=output_file(".yaml", ".yml"),
+    help="OUT.yaml: the world file (`evaluate --world OUT.yaml`); its mesh goes beside it as "
+    "OUT.ply, the voxel centroids (to look at) as OUT.points.ply.",
+)
+@click.option(
+    "--voxel",
+    "voxel_m",
+    type=opt.VOXEL_M,
+    default=0.1,
+    show_default=True,
+    help="Voxel side, metres.",
+)
+@CLOUD_TOPIC
+@click.option("--pose-topic", default=None, help="Odometry / PoseStamped / TFMessage topic.")
+@SOR_K
+@SOR_N
+@SOR_SEM
+@click.option("--no-filter", is_flag=True, help="Map the scans unfiltered (no SOR).")
+@click.option(
+    "--waypoint-spacing",
+    type=opt.WAYPOINT_SPACING_M,
+    default=3.0,
+    show_default=True,
+    help="Metres between the world's waypoints along the recorded trajectory.",
+)
+@click.option(
+    "--waypoints",
+    "waypoint_file",
+    type=click.Path(dir_okay=False, path_type=Path),
+    default=None,
+    help="The world's waypoints from a file instead: one `x y z` a line, in the frame of the "
+    "first sensor pose (as `replay --waypoints`).",
+)
+@click.option(
+    "--fidelity-every",
+    type=opt.FIDELITY_EVERY,
+    default=1,
+    show_default=True,
+    help="Measure the fidelity at every n-th recorded pose.",
+)
+@click.option(
+    "--no-cache", is_flag=True, help="Recompute the SOR masks instead of reading the cache."
+)
+@poses_option
+@reader_options
+@click.option(
+    "--json",
+    "json_path",
+    type=click.Path(dir_okay=False, path_type=Path),
+    default=None,
+    callback=output_file(),
+    help="Write the summary as JSON.",
+)
+@user_errors
+def map_cmd(
+    bag: Path | None,
+    output: Path,
+    voxel_m: float,
+    cloud_topic: str | None,
+    pose_topic: str | None,
+    sor_k: int,
+    sor_n: float,
+    sor_semantics: str,
+    no_filter: bool,
+    waypoint_spacing: float,
+    waypoint_file: Path | None,
+    fidelity_every: int,
+    no_cache: bool,
+    poses_mode: str,
+    meta: Path | None,
+    rate_hz: float | None,
+    poses_file: Path | None,
+    json_path: Path | None,
+) -> None:
+    """A voxel map of a recording, written as a mesh world the simulator flies.
+
+    The SOR-filtered scans, through their recorded poses, fill voxels; the voxels' surface,
+    fitted to the points, is the world's mesh (spawn at the first sensor pose, waypoints
+    along the recorded trajectory). The fidelity compares, at every recorded pose, the scan
+    simulated in the map with the recorded one (docs/data.md, "Maps from recordings").
+    Without BAG, the bundled (synthetic) mine flight.
+    """
+    from rmfcli.dataset import bundled_bag, bundled_bag_path
+    from rmfcli.filtering import SorParams
+    from rmfcli.mapping import map_file_names, map_recording
+    from rmfcli.outputs import check_distinct
+
+    mesh_path, points_path = map_file_names(output)
+    check_distinct(
+        {
+            "BAG": bag or bundled_bag_path(),
+            "--waypoints": waypoint_file,
+            "--meta": meta,
+            "--poses-file": poses_file,
+        },
+        [
+            ("-o", output),
+            ("-o's mesh", mesh_path),
+            ("-o's point cloud", points_path),
+            ("--json", json_path),
+        ],
+    )
+    sor = None if no_filter else SorParams(k=sor_k, std_ratio=sor_n, semantics=sor_semantics)
+    path = bag or bundled_bag(progress=lambda msg: click.echo(msg, err=True))
+    summary = map_recording(
+        path,
+        output,
+        voxel_m=voxel_m,
+        sor=sor,
+        topics=(cloud_topic, pose_topic),
+        waypoint_spacing=waypoint_spacing,
+        waypoint_file=waypoint_file,
+        fidelity_every=fidelity_every,
+        use_cache=not no_cache,
+        poses_mode=poses_mode,
+        options=source_options(meta, rate_hz, poses_file),
+        warn=lambda message: click.echo(f"rmfcli: warning: {message}", err=True),
+    )
+    if json_path is not None:
+        from rmfcli.outputs import write_json
+
+        write_json(json_path, summary)
+    _print_summary(summary)
+    if json_path is not None:
+        click.echo(f"wrote {json_path}")
+
+
+def _print_summary(s: dict[str, Any]) -> None:
+    note = s.get("note")
+    if note and str(note).upper().startswith("SYNTHETIC"):
+        click.echo("SYNTHETIC DATA: the bundled mine flight is simulated")
+    kind = "static sensor, " if s["static_sensor"] else ""
+    click.echo(
+        f"map of {s['source']}: {kind}{s['scans_mapped']} of {s['scans']} scans, "
+        f"{s['points']:,} points → {s['voxels']:,} voxels of {s['voxel_m']:g} m"
+    )
+    m = s["mesh"]
+    click.echo(
+        f"mesh: {m['triangles']:,} triangles, {m['vertices']:,} vertices "
+        f"({m['voxels']:,} voxels of {m['voxel_m']:g} m)"
+    )
+    n = len(s["waypoints"])
+    click.echo(f"route: spawn {tuple(s['spawn'])}, {n} waypoint{'s' * (n != 1)} ({s['route']})")
+    f = s["fidelity"]
+    if f["points"]:
+        err = f["range_error_m"]
+        errors = (
+            f"range error median {err['median']:.3f} m, p95 {err['p95']:.3f} m"
+            if err["median"] is not None
+            else "no ray met the map"
+        )
+        every = f", every {f['every']}th pose" if f["every"] > 1 else ""
+        click.echo(
+            f"fidelity ({f['scans']} scans{every}, {f['points']:,} points): "
+            f"{100 * f['share_within_voxel']:.1f} % within {f['voxel_m']:g} m of a simulated "
+            f"hit; {errors}; {100 * f['miss_share']:.2f} % of rays miss"
+        )
+    t = s["seconds"]
+    click.echo(
+        f"time: {t['total']:.1f} s (read and map {t['read_and_map']:.1f}, mesh {t['mesh']:.1f}, "
+        f"fidelity {t['fidelity']:.1f}, write {t['write']:.1f})"
+    )
+    world, mesh, points = s["files"]
+    click.echo(f"wrote {world} (world), {mesh} (mesh), {points} (voxel centroids)")
+    click.echo(f"fly it: rmfcli evaluate --world {world}")
+
+
+__all__ = ["map_cmd"]
