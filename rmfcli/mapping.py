@@ -800,6 +800,34 @@ def map_fidelity(
     }
 
 
+def load_map(path: str | os.PathLike[str]) -> tuple[FloatArray, npt.NDArray[np.int32]]:
+    """The triangles of a map to fly: a world file (``rmfcli map`` writes one; every solid of
+    it) or a PLY/OBJ/STL mesh file, metres, in the recording's world frame.
+
+    Raises:
+        WorldError: a missing or unreadable file, a world file that is not valid or holds no
+            mesh, a file that is no mesh.
+    """
+    from rmfcli.errors import WorldError
+    from rmfcli.sim.mesh import world_mesh
+    from rmfcli.sim.mesh_io import read_mesh_file
+    from rmfcli.sim.world import MeshSolid
+    from rmfcli.sim.world_file import WORLD_SUFFIXES, load_world_file
+
+    p = Path(path)
+    if p.suffix.lower() in WORLD_SUFFIXES:
+        world = load_world_file(p)
+        if not any(isinstance(o, MeshSolid) for o in world.obstacles):
+            raise WorldError(
+                f"{p}: the world holds no mesh; a map is a mesh world (`rmfcli map` writes one) "
+                "or a PLY/OBJ/STL mesh file"
+            )
+        vertices, triangles = world_mesh(world)
+    else:
+        vertices, triangles = read_mesh_file(p)
+    return np.asarray(vertices, dtype=np.float64), np.asarray(triangles, dtype=np.int32)
+
+
 # -- the whole command ---------------------------------------------------------------------
 
 
@@ -929,6 +957,7 @@ __all__ = [
     "build_map",
     "check_voxel_size",
     "default_route",
+    "load_map",
     "map_fidelity",
     "map_file_names",
     "map_recording",

@@ -112,7 +112,9 @@ class ReplaySettings:
         sensor: ``scans`` (the recorded scans) or ``map`` (a simulated LiDAR in a map built
             from them).
         lidar_profile: the simulated LiDAR of ``map`` mode (the policy's, by default).
-        map_voxel_m: the map's voxel size, metres.
+        map_voxel_m: the map's voxel size, metres (of the fidelity only, with ``map_file``).
+        map_file: fly this map — ``rmfcli map``'s world file or a PLY/OBJ/STL mesh, in the
+            recording's world frame — instead of building one (``map`` mode only).
     """
 
     sor: SorParams | None = field(default_factory=SorParams)
@@ -126,6 +128,7 @@ class ReplaySettings:
     sensor: str = "scans"
     lidar_profile: str = "os1-64"
     map_voxel_m: float = 0.1
+    map_file: str | None = None
 
     def __post_init__(self) -> None:
         if self.sensor not in SENSORS:
@@ -133,6 +136,8 @@ class ReplaySettings:
         from rmfcli.mapping import check_voxel_size
 
         check_voxel_size(self.map_voxel_m)
+        if self.map_file is not None and self.sensor != "map":
+            raise ConfigError("--map is a map to fly: it needs --sensor map (or no --sensor)")
         if self.sync not in SYNC_MODES:
             raise ConfigError(f"--sync must be one of {', '.join(SYNC_MODES)}, got {self.sync!r}")
         if not (self.waypoint_spacing_m > 0 and math.isfinite(self.waypoint_spacing_m)):
@@ -519,20 +524,36 @@ def _map_env(
     recording: Recording, masks: SorMasks, waypoints: FloatArray, settings: ReplaySettings
 ) -> tuple[RmfEnv, dict[str, Any]]:
     """The environment of ``map`` mode: the settings' LiDAR profile in a mesh map of the
-    recording (physics and ray casting against the same mesh), and what the report says of
+    recording — built from its scans, or ``settings.map_file`` (``rmfcli map``'s world file or
+    a mesh file) — physics and ray casting against the same mesh; and what the report says of
     the map."""
     from rmfcli import mapping
     from rmfcli.sim.world import MeshSolid
 
     t0 = time.perf_counter()
-    masks.fill()  # every scan is mapped: filtered on every core first, where there is a cache
-    vmap = mapping.build_map(recording, masks, settings.map_voxel_m)
-    start = recording.T_world_sensor[0, :3, 3]
-    mesh = vmap.mesh(clear_of=np.vstack([start[None], waypoints]))
+    warnings: list[str] = []
+    if settings.map_file is not None:
+        vertices, triangles = mapping.load_map(settings.map_file)
+        about: dict[str, Any] = {"file": settings.map_file, "voxel_m": settings.map_voxel_m}
+        voxel_m = settings.map_voxel_m
+    else:
+        masks.fill()  # every scan is mapped: filtered on every core first, where there is a cache
+        vmap = mapping.build_map(recording, masks, settings.map_voxel_m)
+        start = recording.T_world_sensor[0, :3, 3]
+        mesh = vmap.mesh(clear_of=np.vstack([start[None], waypoints]))
+        vertices, triangles, voxel_m = mesh.vertices, mesh.triangles, mesh.voxel_m
+        about = {
+            "voxel_m": settings.map_voxel_m,
+            "mesh_voxel_m": mesh.voxel_m,
+            "voxels": vmap.voxels,
+        }
+        # The map's own (a static sensor maps one place, points dropped), not the recording's.
+        warnings = [w for w in vmap.warnings if w not in recording.warnings]
+        warnings += mapping.mesh_warnings(vmap, mesh)
     build_s = time.perf_counter() - t0
     # Against the voxels meshed: coarser than asked where the map would have had too many.
-    fidelity = mapping.map_fidelity(recording, masks, mesh.vertices, mesh.triangles, mesh.voxel_m)
-    solid = MeshSolid(mesh.vertices, mesh.triangles, name=f"map of {Path(recording.source).name}")
+    fidelity = mapping.map_fidelity(recording, masks, vertices, triangles, voxel_m)
+    solid = MeshSolid(vertices, triangles, name=f"map of {Path(recording.source).name}")
     world = replay_world(recording, waypoints, obstacles=(solid,))
     config = replay_config(settings)
     # One flight alone on the machine: its ray casting may use every core.
@@ -540,22 +561,12 @@ def _map_env(
         config.lidar_profile, config.lidar_backend, config.lidar_noise, config.features, threads=0
     )
     env = RmfEnv(config, sensor=lidar, world=world)
-    # The map's own (a static sensor maps one place, points dropped), not the recording's again.
-    warnings = [w for w in vmap.warnings if w not in recording.warnings]
-    warnings += mapping.mesh_warnings(vmap, mesh)
-    extra = {
-        "map": {
-            "voxel_m": settings.map_voxel_m,
-            "mesh_voxel_m": mesh.voxel_m,
-            "voxels": vmap.voxels,
-            "triangles": len(mesh.triangles),
-            "lidar_profile": settings.lidar_profile,
-            "build_s": round(build_s, 3),
-        },
-        "fidelity": fidelity,
-        "warnings": warnings,
+    about |= {
+        "triangles": len(triangles),
+        "lidar_profile": settings.lidar_profile,
+        "build_s": round(build_s, 3),
     }
-    return env, extra
+    return env, {"map": about, "fidelity": fidelity, "warnings": warnings}
 
 
 def replay(

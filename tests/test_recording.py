@@ -194,3 +194,54 @@ def test_a_lidar_profile_needs_map_mode_and_a_known_name(mine_bag: Path) -> None
     assert res.exit_code == 2 and "hdl-999" in res.output and "Traceback" not in res.output
     res = CliRunner().invoke(cli, [*base, "--sensor", "map", "--voxel", "0"])
     assert res.exit_code == 2 and "--voxel" in res.output
+
+
+def test_a_map_written_by_rmfcli_map_is_flown_again_with_map(
+    mine_bag: Path, tmp_path: Path
+) -> None:
+    import json
+
+    from click.testing import CliRunner
+
+    from rmfcli.cli import cli
+
+    world = tmp_path / "m.yaml"
+    res = CliRunner().invoke(cli, ["map", str(mine_bag), "-o", str(world)])
+    assert res.exit_code == 0, res.output
+    out = tmp_path / "r.json"
+    args = ["replay", str(mine_bag), "--controller", "potential-field", "--map", str(world),
+            "--json", str(out)]  # fmt: skip
+    res = CliRunner().invoke(cli, args)
+    assert res.exit_code == 0, res.output
+    r = json.loads(out.read_text())
+    assert r["sensor"] == "map" and r["map"]["file"] == str(world)
+    assert r["waypoints_reached"] == r["waypoints_total"] and r["collisions"] == 0
+    assert r["fidelity"]["share_within_voxel"] > 0.9
+
+
+@pytest.mark.parametrize("case", ["text-as-ply", "world-without-mesh", "scans-and-map"])
+def test_a_map_that_is_no_mesh_is_one_line(case: str, mine_bag: Path, tmp_path: Path) -> None:
+    from click.testing import CliRunner
+
+    from rmfcli.cli import cli
+
+    if case == "text-as-ply":
+        bad = tmp_path / "map.ply"
+        bad.write_text("this is not a mesh\n")
+        extra: list[str] = []
+    else:
+        bad = tmp_path / "map.yaml"
+        bad.write_text(
+            "name: boxes\nspawn: [0, 0, 1]\nwaypoints: [[2, 0, 1]]\nboxes:\n  - {center: [5, 0, 1], size: [1, 1, 2]}\n"
+        )
+        extra = ["--sensor", "scans"] if case == "scans-and-map" else []
+    out = tmp_path / "r.json"
+    args = ["replay", str(mine_bag), "--controller", "potential-field", "--map", str(bad),
+            "--json", str(out), *extra]  # fmt: skip
+    res = CliRunner().invoke(cli, args)
+    assert res.exit_code == 2, res.output
+    line = res.output.strip().splitlines()[-1]
+    assert line.startswith("rmfcli: error:") and "Traceback" not in res.output
+    assert {"text-as-ply": "map.ply", "world-without-mesh": "no mesh",
+            "scans-and-map": "--sensor map"}[case] in line  # fmt: skip
+    assert not out.exists()

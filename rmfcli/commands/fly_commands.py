@@ -495,9 +495,17 @@ def _print_evaluation(report: dict[str, Any]) -> None:
 @click.option(
     "--sensor",
     type=click.Choice(["scans", "map"]),
-    default="scans",
-    show_default=True,
-    help="What the RMF senses: the recorded scans, or a simulated LiDAR in a map built from them.",
+    default=None,
+    help="What the RMF senses: the recorded scans, or a simulated LiDAR in a map built from "
+    "them [default: scans; map with --map].",
+)
+@click.option(
+    "--map",
+    "map_file",
+    type=click.Path(dir_okay=False, path_type=Path),
+    default=None,
+    help="Fly this map instead of building one: `rmfcli map`'s world file, or a PLY/OBJ/STL "
+    "mesh in the recording's world frame.",
 )
 @click.option(
     "--lidar-profile",
@@ -538,7 +546,8 @@ def replay(
     elevation: tuple[float, float] | None,
     max_range: float | None,
     no_cache: bool,
-    sensor: str,
+    sensor: str | None,
+    map_file: Path | None,
     lidar_profile: str | None,
     voxel_m: float,
     poses_mode: str,
@@ -566,9 +575,12 @@ def replay(
             "--waypoints": waypoint_file,
             "--meta": meta,
             "--poses-file": poses_file,
+            "--map": map_file,
         },
         {"--record": record_path, "--json": json_path},
     )
+    if sensor is None:
+        sensor = "map" if map_file is not None else "scans"
     sor = None
     if not no_filter:
         from rmfcli.filtering import SorParams
@@ -607,6 +619,7 @@ def replay(
         sensor=sensor,
         lidar_profile=lidar_profile or spec.lidar_profile,
         map_voxel_m=voxel_m,
+        map_file=None if map_file is None else str(map_file),
     )
     # The report names what flew: a controller behind the filter is another controller.
     name = spec.name if spec.safety_filter is None else f"{spec.name} behind the safety filter"
@@ -718,10 +731,11 @@ def _print_replay(r: dict[str, Any]) -> None:
     )
     if in_map:
         m, f = r["map"], r["fidelity"]
+        made = f"{m['file']}" if "file" in m else f"{m['voxels']:,} voxels of {m['voxel_m']:g} m"
         table.add_row(
             "map",
-            f"{m['voxels']:,} voxels of {m['voxel_m']:g} m, {m['triangles']:,} triangles, "
-            f"{m['build_s']:.1f} s; {m['lidar_profile']} simulated",
+            f"{made}, {m['triangles']:,} triangles, {m['build_s']:.1f} s; "
+            f"{m['lidar_profile']} simulated",
         )
         share = f["share_within_voxel"]
         table.add_row(
