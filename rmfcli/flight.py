@@ -20,6 +20,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
+from rmfcli.polyline import length_m
 from rmfcli.viz.rerun_log import NullRecorder, Recorder
 
 Controller = Callable[[npt.NDArray[np.float32]], npt.NDArray[np.floating[Any]]]
@@ -220,7 +221,7 @@ def fly_episode(
         waypoints_reached=int(info["waypoints_reached"]),
         waypoints_total=len(env.waypoints),
         time_s=float(info["time_s"]),
-        path_length_m=float(np.linalg.norm(np.diff(trajectory, axis=0), axis=1).sum()),
+        path_length_m=length_m(trajectory),
         min_clearance_m=float(min_clearance),
         decision_ms=1e3 * decision_s / max(steps, 1),
         reward=total_reward,

@@ -48,6 +48,7 @@ import numpy as np
 import numpy.typing as npt
 
 from rmfcli.errors import BagError, ConfigError
+from rmfcli.polyline import length_m
 from rmfcli.sim.clearance import RMF_CLEARANCE_M
 from rmfcli.sim.mesh_io import MAX_COORDINATE_M, MAX_MESH_TRIANGLES
 
@@ -179,7 +180,7 @@ class VoxelMap:
     def moves(self) -> bool:
         """Whether the sensor moved (more than 1 mm along its trajectory)."""
         p = self.sensor_positions
-        return bool(len(p) > 1 and float(np.linalg.norm(np.diff(p, axis=0), axis=1).sum()) > 1e-3)
+        return bool(len(p) > 1 and length_m(p) > 1e-3)
 
     def point_cloud(self) -> FloatArray:
         """(M, 3) float64 the voxel centroids, metres, {w}: the map to look at."""

@@ -51,6 +51,7 @@ import numpy.typing as npt
 from rmfcli.errors import ConfigError
 from rmfcli.features import FeatureParams, pointcloud_features
 from rmfcli.filtering import SorParams
+from rmfcli.polyline import length_m
 from rmfcli.polyline import waypoints_along as _waypoints_along
 from rmfcli.recording import Recording, load_recording
 from rmfcli.sim.env import EnvConfig, RmfEnv
@@ -360,7 +361,7 @@ def reference_and_waypoints(
         ref = np.vstack([start[None], recording.planner_path])
         return ref, waypoints_along(ref, spacing_m), f"planner path {recording.path_topic}"
     traj = recording.sensor_positions
-    if float(np.linalg.norm(np.diff(traj, axis=0), axis=1).sum()) < 1e-6:
+    if length_m(traj) < 1e-6:
         raise ConfigError(
             f"{recording.source}: the sensor does not move and the bag has no path: give the "
             "waypoints with --waypoints FILE (one 'x y z' a line, sensor frame)"

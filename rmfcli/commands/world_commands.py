@@ -18,10 +18,9 @@ if TYPE_CHECKING:
 
 def route_length_m(world: World) -> float:
     """Length of the straight legs spawn → waypoint 0 → … → goal, metres."""
-    import numpy as np
+    from rmfcli.sim.course import route_length_m as length
 
-    pts = np.vstack([np.asarray(world.spawn, dtype=np.float64)[None], world.waypoint_array()])
-    return float(np.linalg.norm(np.diff(pts, axis=0), axis=1).sum())
+    return length(world.spawn, world.waypoint_array())
 
 
 def world_summary(world: World) -> dict[str, Any]:

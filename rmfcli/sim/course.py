@@ -11,6 +11,7 @@ from __future__ import annotations
 import numpy as np
 import numpy.typing as npt
 
+from rmfcli.polyline import length_m
 from rmfcli.sim.world import GOAL_SPEED_MPS, WAYPOINT_RADIUS_M
 
 TIME_PER_M_S = 3.0
@@ -21,10 +22,7 @@ FloatArray = npt.NDArray[np.float64]
 
 def route_length_m(start: npt.ArrayLike, waypoints: npt.ArrayLike) -> float:
     """Length of the polyline start → waypoints, metres."""
-    path = np.vstack(
-        [np.asarray(start, dtype=np.float64).reshape(1, 3), np.reshape(waypoints, (-1, 3))]
-    )
-    return float(np.linalg.norm(np.diff(path, axis=0), axis=1).sum())
+    return length_m(np.vstack([np.reshape(start, (1, 3)), np.reshape(waypoints, (-1, 3))]))
 
 
 def time_limit_s(start: npt.ArrayLike, waypoints: npt.ArrayLike) -> float:
