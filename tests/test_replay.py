@@ -41,18 +41,7 @@ REPLAY_PATHS = {
 }
 
 
-@pytest.fixture(scope="module")
-def mine_bag(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """The bundled dataset's generator, 3 s of flight (30 scans of 28,800 points)."""
-    from rmfcli.dataset import MineConfig, generate_mine_bag
-
-    path = tmp_path_factory.mktemp("mine") / "mine3.bag"
-    return generate_mine_bag(path, MineConfig(seed=0, duration_s=3.0))
-
-
-@pytest.fixture(autouse=True)
-def _private_cache(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    monkeypatch.setenv("RMFCLI_DATA_DIR", str(tmp_path / "cache"))
+pytestmark = pytest.mark.usefixtures("private_cache")
 
 
 def tiny_policy(path: Path, features: FeatureParams) -> Path:
