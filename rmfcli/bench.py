@@ -268,7 +268,7 @@ def run_all(quick: bool = False) -> dict[str, Any]:
 
 
 # The sections `rmfcli bench --only NAME` measures alone; NAME is also the section's JSON key.
-ONLY_SECTIONS = ("parallel", "sor-workers", "closed-loop")
+ONLY_SECTIONS = ("parallel", "sor-workers", "closed-loop", "sources")
 
 
 def measure_section(name: str, quick: bool = False) -> tuple[dict[str, Any], list[str]]:
@@ -285,6 +285,11 @@ def measure_section(name: str, quick: bool = False) -> tuple[dict[str, Any], lis
 
         section = bench_sor_workers(rounds=1 if quick else 3)
         return section, sor_rows(section)
+    if name == "sources":
+        from rmfcli.bench_sources import run_sources_benchmarks
+
+        section = run_sources_benchmarks(quick)
+        return section, section["rows"]
     if name == "closed-loop":
         from rmfcli.bench_closed_loop import bench_closed_loop
         from rmfcli.bench_closed_loop import markdown_rows as closed_loop_rows

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import click
 import numpy as np
 import pytest
 from click.testing import CliRunner
@@ -101,3 +102,11 @@ def test_waypoint_files_and_spacings_have_count_and_extent_limits(tmp_path: Path
     for spacing in (float("inf"), float("nan"), 0.0):
         with pytest.raises(ConfigError, match="--waypoint-spacing"):
             waypoints_along(line, spacing)
+
+
+def test_bench_only_offers_every_section_it_can_measure() -> None:
+    from rmfcli.bench import ONLY_SECTIONS
+    from rmfcli.commands.sim_commands import bench
+
+    only = next(p for p in bench.params if p.name == "only")
+    assert isinstance(only.type, click.Choice) and tuple(only.type.choices) == ONLY_SECTIONS
