@@ -10,6 +10,7 @@ from gymnasium.utils.env_checker import check_env
 from rmfcli.errors import ConfigError
 from rmfcli.sim.env import RmfEnv
 from rmfcli.sim.randomisation import Randomisation
+from rmfcli.sim.sensors import SimulatedLidar
 from rmfcli.sim.stages import TRAINING_WORLD_SEEDS
 from rmfcli.sim.world import World
 from rmfcli.sim.world_file import check_world
@@ -92,6 +93,7 @@ def test_a_tilted_mount_moves_the_floor_in_the_scan() -> None:
     for tilt in (0.0, 10.0):
         env = RmfEnv(world=OPEN, randomisation=Randomisation(mount_tilt_max_deg=tilt))
         env.reset(seed=1)
+        assert isinstance(env.sensor, SimulatedLidar)
         ranges.append(env.sensor.ranges.copy())
         env.close()
     assert not np.array_equal(ranges[0], ranges[1])

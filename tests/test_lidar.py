@@ -11,6 +11,7 @@ from rmfcli.errors import ConfigError
 from rmfcli.sim.env import RmfEnv
 from rmfcli.sim.lidar import Lidar, LidarNoise
 from rmfcli.sim.lidar_profiles import get_profile
+from rmfcli.sim.sensors import SimulatedLidar
 from rmfcli.sim.stages import STAGES, random_layout, random_spawn_goal
 from rmfcli.sim.world import Box, Cylinder, World
 
@@ -100,7 +101,9 @@ def test_reshuffled_obstacles_never_leave_the_backends_disagreeing() -> None:
                 _, _, term, trunc, _ = env.step(np.zeros(3, dtype=np.float32))
                 if term or trunc:
                     env.reset()
-            a, b = (env.sensor.ranges for env in envs)
+            sensors = [env.sensor for env in envs]
+            assert all(isinstance(s, SimulatedLidar) for s in sensors)
+            a, b = (s.ranges for s in sensors if isinstance(s, SimulatedLidar))
             assert np.mean(np.isfinite(a) == np.isfinite(b)) >= 0.999
             both = np.isfinite(a) & np.isfinite(b)
             assert np.percentile(np.abs(a[both] - b[both]), 99) <= 0.005
