@@ -19,6 +19,19 @@ dual coordinate ascent (exact in the limit, a few dozen sweeps here). Where the 
 contradict each other (walls on all sides nearer than d_stop) the iteration cap leaves the
 nearest compromise, clipped to the box: the filter never makes an action non-finite.
 
+**Decision — where in its bin an obstacle lies.** A bin holds only its nearest range, not its
+direction. Its centre is the natural guess, and wrong for a wall beside the RMF: in a 1 m
+passage the 45°–90° bin's nearest return is at 90° (straight to the side), but its centre at
+67.5° makes the wall look 38 % ahead — the bounds of both side walls then add up to "back off"
+and the RMF stalls between them. The nearest point of a surface that runs on into a
+neighbouring bin lies at the shared edge when that neighbour is as near or nearer, so on each
+axis (azimuth, elevation) a bin takes the angle of the edge it shares with a neighbour within
+``edge_tolerance`` of its own range and nearer than its neighbour on the other side
+(``edges``); a bin whose neighbours are farther, or alike on both sides — a column, a wall
+faced head-on — keeps its centre. Where the guess is wrong (a column
+at a bin's centre beside a nearer wall) the direction is off by half a bin, and the bound on
+approaching it loosens by 1/cos(22.5°) = 8 % at eight sectors.
+
 Why d_stop is well outside the RMF's 0.15 m half-width: the LiDAR drops returns nearer than
 its minimum range (0.3 m for the Ouster profiles), so a wall closer than that vanishes from
 ``s_pc``; the filter must act before the RMF gets there.
@@ -58,6 +71,9 @@ class SafetyParams:
         recede_gain: speed away from a bin per metre inside ``stop_distance_m``, 1/s.
         accel_limit_mps2: the action box, m/s² per axis (the environment's a_max).
         sweeps: Hildreth iterations over all bounds.
+        edges: a bin whose neighbour is as near takes the shared edge's direction (module
+            docstring); False: every bin its centre.
+        edge_tolerance: "as near": within this fraction of the bin's own range.
     """
 
     stop_distance_m: float = 0.5
@@ -67,9 +83,15 @@ class SafetyParams:
     recede_gain: float = 1.0
     accel_limit_mps2: float = 1.0
     sweeps: int = 30
+    edges: bool = True
+    edge_tolerance: float = 0.05
 
     def __post_init__(self) -> None:
+        if not isinstance(self.edges, bool):
+            raise ConfigError(f"safety filter: edges must be true or false, got {self.edges!r}")
         for f in fields(self):
+            if f.name == "edges":
+                continue
             value = getattr(self, f.name)
             if not (isinstance(value, int | float) and np.isfinite(value) and value > 0):
                 raise ConfigError(
@@ -102,6 +124,7 @@ class SafetyFilter:
         self.features = features
         self.params = params or SafetyParams()
         self._directions = bin_directions(features)  # (N·K, 3) unit, {b}
+        self._geometry = _BinGeometry(features)
 
     def bounds(
         self, observation: npt.NDArray[np.floating[Any]]
@@ -114,6 +137,11 @@ class SafetyFilter:
         near = np.isfinite(ranges) & (ranges < p.influence_m)
         n = self._directions[near]
         d = ranges[near]
+        if p.edges and len(d):
+            n, bounding = self._geometry.directions(
+                np.where(np.isfinite(ranges), ranges, np.inf), near, p.edge_tolerance
+            )
+            n, d = n[bounding], d[bounding]
         allowed = np.where(
             d >= p.stop_distance_m,
             np.sqrt(2.0 * p.brake_mps2 * np.maximum(d - p.stop_distance_m, 0.0)),
@@ -137,6 +165,69 @@ class SafetyFilter:
         limits = np.concatenate([c, np.full(6, a_max)])
         safe = _project(a, normals, limits, p.sweeps)
         return np.clip(safe, -a_max, a_max).astype(np.float32)
+
+
+class _BinGeometry:
+    """Each bin's centre and edges in azimuth and elevation, radians, and its neighbours
+    across each edge (−1 where there is none): (N·K, 3) angles [centre, lower edge, upper
+    edge] and (N·K, 2) neighbours [across the lower, across the upper] per axis."""
+
+    def __init__(self, features: FeatureParams) -> None:
+        n_s, n_k = features.sectors, features.stacks
+        step = 2.0 * np.pi / n_s
+        width = np.radians(features.elevation_max_deg - features.elevation_min_deg) / n_k
+        top = np.radians(features.elevation_max_deg)
+        s, k = np.divmod(np.arange(n_s * n_k), n_k)  # sector-major, stack 0 the highest
+        self.azimuth = np.stack([(s + 0.5) * step, s * step, (s + 1) * step], axis=1)
+        el_upper = top - k * width
+        self.elevation = np.stack([el_upper - 0.5 * width, el_upper - width, el_upper], axis=1)
+        # With fewer than three sectors a sector's two neighbours are one and the same.
+        ring = n_s >= 3
+        self.az_neighbours = np.stack(
+            [
+                np.where(ring, ((s - 1) % n_s) * n_k + k, -1),
+                np.where(ring, ((s + 1) % n_s) * n_k + k, -1),
+            ],
+            axis=1,
+        )
+        self.el_neighbours = np.stack(
+            [np.where(k < n_k - 1, s * n_k + k + 1, -1), np.where(k > 0, s * n_k + k - 1, -1)],
+            axis=1,
+        )
+
+    def directions(
+        self, ranges: npt.NDArray[np.float64], near: npt.NDArray[np.bool_], tolerance: float
+    ) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.bool_]]:
+        """(J, 3) unit directions of the ``near`` bins — on each axis the edge shared with the
+        one neighbour that is as near as the bin and nearer than the other, else the centre —
+        and (J,) which of them bound anything: a bin whose surface runs on into a strictly
+        nearer bin above or below it is that bin's surface, and the nearer bin's bound along
+        the same azimuth is the tighter one (kept, it would only tilt the bounds of two facing
+        walls into a push up or down)."""
+        d = ranges[near]
+        az, _ = _choose(self.azimuth[near], self.az_neighbours[near], ranges, d, tolerance)
+        el, nearer = _choose(self.elevation[near], self.el_neighbours[near], ranges, d, tolerance)
+        unit = np.stack([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)], axis=1)
+        return unit, ~nearer
+
+
+def _choose(
+    angles: npt.NDArray[np.float64],
+    neighbours: npt.NDArray[np.int64],
+    ranges: npt.NDArray[np.float64],
+    d: npt.NDArray[np.float64],
+    tolerance: float,
+) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.bool_]]:
+    """The angle on one axis (``_BinGeometry.directions``), and whether the neighbour across
+    the chosen edge is strictly nearer than the bin."""
+    nb = np.where(neighbours >= 0, ranges[np.maximum(neighbours, 0)], np.inf)
+    lower, upper = nb[:, 0], nb[:, 1]
+    as_near = d * (1.0 + tolerance)
+    to_lower = (lower <= as_near) & (lower < upper * (1.0 - tolerance))
+    to_upper = (upper <= as_near) & (upper < lower * (1.0 - tolerance))
+    angle = np.where(to_lower, angles[:, 1], np.where(to_upper, angles[:, 2], angles[:, 0]))
+    nearer = (to_lower & (lower < d)) | (to_upper & (upper < d))
+    return angle, nearer
 
 
 def _project(

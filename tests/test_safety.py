@@ -173,3 +173,40 @@ def test_policy_files_with_bad_filter_settings_are_refused(tmp_path: Path, bad: 
     path = save_policy(module, oa_metadata(safety_filter=bad), tmp_path / "p.pt")
     with pytest.raises(PolicyError, match="safety"):
         load_policy(path)
+
+
+def _corridor_observation(half_width_m: float, speed_mps: float) -> np.ndarray:
+    """The RMF flying along +x between two walls at y = ±half_width, seen as s_pc."""
+    from rmfcli.features import pointcloud_features
+
+    x, z = np.meshgrid(np.linspace(-6, 6, 481), np.linspace(-1.5, 1.5, 61))
+    walls = [np.stack([x.ravel(), np.full(x.size, side * half_width_m), z.ravel()], axis=1)
+             for side in (-1.0, 1.0)]  # fmt: skip
+    s_pc = pointcloud_features(np.concatenate(walls), FEATURES)
+    return np.concatenate([[5.0, 0.0, 0.0], [-speed_mps, 0.0, 0.0], s_pc]).astype(np.float32)
+
+
+def test_side_walls_do_not_read_as_walls_ahead() -> None:
+    """Between two walls 0.96 m apart a bin's centre puts each wall 22.5° ahead of where it is,
+    and the two bounds add up to backing off: the stall of docs/training.md. The shared edge's
+    direction lets the RMF fly on along the passage."""
+    obs = _corridor_observation(0.48, 0.3)
+    forward = np.array([1.0, 0.0, 0.0], dtype=np.float32)
+    centres = SafetyFilter(FEATURES, SafetyParams(edges=False))(obs, forward)
+    edges = SafetyFilter(FEATURES)(obs, forward)
+    assert centres[0] < 0.0 and centres[2] < -0.5  # pushed back, and down
+    # On along it, level; sideways only the compromise of two walls both inside the stop
+    # distance (0.48 < 0.5 m: each asks to back off from it).
+    assert edges[0] > 0.5 and abs(edges[2]) < 1e-6 and abs(edges[1]) <= 0.15
+
+
+def test_an_obstacle_faced_head_on_still_brakes_with_edges() -> None:
+    """A wall across the passage ahead: every bin facing it keeps a bound along its centre."""
+    from rmfcli.features import pointcloud_features
+
+    y, z = np.meshgrid(np.linspace(-3, 3, 241), np.linspace(-1.5, 1.5, 61))
+    wall = np.stack([np.full(y.size, 0.8), y.ravel(), z.ravel()], axis=1)
+    s_pc = pointcloud_features(wall, FEATURES)
+    obs = np.concatenate([[5.0, 0.0, 0.0], [-0.8, 0.0, 0.0], s_pc]).astype(np.float32)
+    out = SafetyFilter(FEATURES)(obs, np.array([1.0, 0.0, 0.0], dtype=np.float32))
+    assert out[0] < -0.5  # braking hard: 0.8 m/s with 0.3 m left before the stop distance
