@@ -32,6 +32,7 @@ from rmfcli.commands.base import (
 # Interrupts raised by the handlers below so far: a signal sent again (``_redeliver_interrupts``) is not
 # sent if another was raised meanwhile, so that one Ctrl-C is never two.
 _raised = 0
+_redelivering = False  # a redelivery is on its way
 
 
 def _on_sigint(signum: int, frame: object) -> None:
@@ -64,9 +65,15 @@ def _redeliver_interrupts(unraisable: Any) -> None:
     else:
         sys.__unraisablehook__(unraisable)
         return
+    global _redelivering
+    if _redelivering:  # one lost interrupt reported twice is still one interrupt
+        return
+    _redelivering = True
     seen = _raised
 
     def redeliver() -> None:
+        global _redelivering
+        _redelivering = False
         if _raised == seen and not sys.is_finalizing():
             os.kill(os.getpid(), again)
 

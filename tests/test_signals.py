@@ -84,8 +84,8 @@ def test_sigterm_before_the_first_checkpoint_leaves_no_run_folder(tmp_path: Path
     assert (out / "config.yaml").exists()
     time.sleep(2.0)  # into the demonstrations: no checkpoint yet
     proc.send_signal(signal.SIGTERM)
-    proc.communicate(timeout=60)
-    assert proc.returncode == 143
+    _, stderr = proc.communicate(timeout=60)
+    assert proc.returncode == 143, stderr.decode(errors="replace")[-2000:]
     assert not out.exists()
 
 

@@ -97,7 +97,7 @@ class OneLineErrors(click.Group):
             fail(err.format_message(), code=err.exit_code)
         except click.Abort as err:
             # click turns a KeyboardInterrupt outside a command's body into Abort.
-            if isinstance(err.__context__, Terminated):
+            if isinstance(_interruption(err), Terminated):
                 fail("terminated (SIGTERM)", code=EXIT_TERMINATED)
             fail("aborted", code=1)
 
