@@ -12,26 +12,15 @@ import click
 
 from rmfcli.commands import options as opt
 from rmfcli.commands.base import cli, output_file, user_errors
-from rmfcli.commands.source_options import poses_option, reader_options, source_options
-
-BAG_ARG = click.argument("bag", required=False, type=click.Path(path_type=Path))
-CLOUD_TOPIC = click.option(
-    "--cloud-topic",
-    default=None,
-    help="PointCloud2 or VelodyneScan topic (default: the only one).",
-)
-SOR_K = click.option(
-    "--sor-k", type=opt.SOR_K, default=40, show_default=True, help="SOR neighbours k."
-)
-SOR_N = click.option(
-    "--sor-n", type=opt.SOR_N, default=0.01, show_default=True, help="SOR std ratio n."
-)
-SOR_SEM = click.option(
-    "--sor-semantics",
-    type=str,
-    default="open3d",
-    show_default=True,
-    help="open3d: k counts the point itself; pcl: k neighbours besides it (docs/data.md).",
+from rmfcli.commands.source_options import (
+    BAG_ARG,
+    CLOUD_TOPIC,
+    SOR_K,
+    SOR_N,
+    SOR_SEM,
+    poses_option,
+    reader_options,
+    source_options,
 )
 
 

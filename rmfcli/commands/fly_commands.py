@@ -11,7 +11,16 @@ import click
 
 from rmfcli.commands import options as opt
 from rmfcli.commands.base import cli, output_file, user_errors
-from rmfcli.commands.source_options import poses_option, reader_options, source_options
+from rmfcli.commands.source_options import (
+    BAG_ARG,
+    CLOUD_TOPIC,
+    SOR_K,
+    SOR_N,
+    SOR_SEM,
+    poses_option,
+    reader_options,
+    source_options,
+)
 from rmfcli.suites import SUITES
 
 if TYPE_CHECKING:
@@ -438,22 +447,15 @@ def _print_evaluation(report: dict[str, Any]) -> None:
 
 
 @cli.command()
-@click.argument("bag", required=False, type=click.Path(path_type=Path))
+@BAG_ARG
 @POLICY
 @CONTROLLER
-@click.option(
-    "--cloud-topic", default=None, help="PointCloud2 or VelodyneScan topic (default: the only one)."
-)
+@CLOUD_TOPIC
 @click.option("--pose-topic", default=None, help="Odometry / PoseStamped / TFMessage topic.")
 @click.option("--path-topic", default=None, help="nav_msgs/Path or PoseArray topic.")
-@click.option("--sor-k", type=opt.SOR_K, default=40, show_default=True, help="SOR neighbours k.")
-@click.option("--sor-n", type=opt.SOR_N, default=0.01, show_default=True, help="SOR std ratio n.")
-@click.option(
-    "--sor-semantics",
-    default="open3d",
-    show_default=True,
-    help="open3d: k counts the point itself; pcl: k besides it (docs/data.md).",
-)
+@SOR_K
+@SOR_N
+@SOR_SEM
 @click.option("--no-filter", is_flag=True, help="Feed the scans unfiltered (no SOR).")
 @click.option(
     "--waypoint-spacing",

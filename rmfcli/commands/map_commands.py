@@ -9,8 +9,16 @@ import click
 
 from rmfcli.commands import options as opt
 from rmfcli.commands.base import cli, output_file, user_errors
-from rmfcli.commands.data_commands import BAG_ARG, CLOUD_TOPIC, SOR_K, SOR_N, SOR_SEM
-from rmfcli.commands.source_options import poses_option, reader_options, source_options
+from rmfcli.commands.source_options import (
+    BAG_ARG,
+    CLOUD_TOPIC,
+    SOR_K,
+    SOR_N,
+    SOR_SEM,
+    poses_option,
+    reader_options,
+    source_options,
+)
 
 
 @cli.command("map")

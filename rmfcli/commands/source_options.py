@@ -1,5 +1,6 @@
-"""The options every command that reads a recording shares: how to read it (``--meta``,
-``--rate``, ``--poses-file``) and which poses to use (``--poses``)."""
+"""The options every command that reads a recording shares: the recording itself and its cloud
+topic, its SOR, how to read it (``--meta``, ``--rate``, ``--poses-file``) and which poses to
+use (``--poses``)."""
 
 from __future__ import annotations
 
@@ -9,12 +10,33 @@ from typing import Any, TypeVar
 
 import click
 
+from rmfcli.commands import options as opt
 from rmfcli.commands.options import Real
 
 F = TypeVar("F", bound=Callable[..., Any])
 
 POSE_MODES = ("recorded", "lidar-odometry", "auto")  # rmfcli.odometry.POSE_MODES, kept light
 MAX_RATE_HZ = 1_000.0  # no spinning LiDAR turns faster
+
+BAG_ARG = click.argument("bag", required=False, type=click.Path(path_type=Path))
+CLOUD_TOPIC = click.option(
+    "--cloud-topic",
+    default=None,
+    help="PointCloud2 or VelodyneScan topic (default: the only one).",
+)
+SOR_K = click.option(
+    "--sor-k", type=opt.SOR_K, default=40, show_default=True, help="SOR neighbours k."
+)
+SOR_N = click.option(
+    "--sor-n", type=opt.SOR_N, default=0.01, show_default=True, help="SOR std ratio n."
+)
+SOR_SEM = click.option(
+    "--sor-semantics",
+    type=str,
+    default="open3d",
+    show_default=True,
+    help="open3d: k counts the point itself; pcl: k neighbours besides it (docs/data.md).",
+)
 
 
 def poses_option(func: F) -> F:
