@@ -314,11 +314,11 @@ class ReplayEnv(RmfEnv):
         return sum(self.recorded.blind[: self.steps])
 
 
-def replay_config(settings: ReplaySettings, lidar_profile: str | None = None) -> EnvConfig:
+def replay_config(settings: ReplaySettings) -> EnvConfig:
     """The environment a replay flies: the policy's ``s_pc`` and rates, one scan a decision."""
     return EnvConfig(
         features=settings.features,
-        lidar_profile=lidar_profile or settings.lidar_profile,
+        lidar_profile=settings.lidar_profile,
         physics_hz=settings.physics_hz,
         lidar_hz=settings.decision_hz,
         decision_hz=settings.decision_hz,

@@ -18,29 +18,12 @@ from rmfcli.commands.source_options import (
     SOR_K,
     SOR_N,
     SOR_SEM,
+    bag_name,
+    bag_or_bundled,
     poses_option,
     reader_options,
     source_options,
 )
-
-
-def _bag_path(bag: Path | None) -> Path:
-    """BAG, or the bundled flight (generated on first use)."""
-    if bag is not None:
-        return bag
-    from rmfcli.dataset import bundled_bag
-
-    return bundled_bag(progress=lambda msg: click.echo(msg, err=True))
-
-
-def _bag_name(bag: Path | None) -> Path:
-    """BAG, or where the bundled flight lies (without generating it): what outputs are checked
-    against before any work."""
-    if bag is not None:
-        return bag
-    from rmfcli.dataset import bundled_bag_path
-
-    return bundled_bag_path()
 
 
 @contextmanager
@@ -269,14 +252,14 @@ def filter_cmd(
     from rmfcli.sources import open_source, source_kind
 
     params = SorParams(k=sor_k, std_ratio=sor_n, semantics=sor_semantics)
-    name = _bag_name(bag)
+    name = bag_name(bag)
     if output is None:
         stem = name.name[: -len(name.suffix)] if name.suffix else name.name
         # Clouds that were never PointCloud2 (pcap, frame files) can only go to .npz.
         suffix = name.suffix if source_kind(name) == "bag" else ".npz"
         output = Path(f"{stem}_sor{suffix}")
     check_distinct({"BAG": name}, {"-o": output, "--record": record, "--json": json_out})
-    path = _bag_path(bag)
+    path = bag_or_bundled(bag)
     with (
         open_source(path, source_options(meta, rate_hz, poses_file)) as b,
         _progress("filter") as update,
@@ -370,9 +353,9 @@ def features_cmd(
     params = FeatureParams(sectors, stacks, elevation[0], elevation[1], max_range)
     sor = None if no_filter else SorParams(k=sor_k, std_ratio=sor_n, semantics=sor_semantics)
     check_distinct(
-        {"BAG": _bag_name(bag)}, {"-o": output, "-o's metadata": features_sidecar(output)}
+        {"BAG": bag_name(bag)}, {"-o": output, "-o's metadata": features_sidecar(output)}
     )
-    path = _bag_path(bag)
+    path = bag_or_bundled(bag)
     with (
         open_source(path, source_options(meta, rate_hz, poses_file)) as b,
         _progress("features") as update,

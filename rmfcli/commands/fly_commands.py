@@ -17,6 +17,8 @@ from rmfcli.commands.source_options import (
     SOR_K,
     SOR_N,
     SOR_SEM,
+    bag_name,
+    bag_or_bundled,
     poses_option,
     reader_options,
     source_options,
@@ -566,13 +568,12 @@ def replay(
     Without BAG, the bundled (synthetic) mine flight; without --policy or --controller, the
     shipped obstacle-avoidance policy (`--policy oa`), from any folder.
     """
-    from rmfcli.dataset import bundled_bag_path
     from rmfcli.outputs import check_distinct
 
     policy_path, controller = default_controller(policy_path, controller)
     check_distinct(
         {
-            "BAG": bag or bundled_bag_path(),
+            "BAG": bag_name(bag),
             "--policy": policy_path,
             "--waypoints": waypoint_file,
             "--meta": meta,
@@ -653,12 +654,8 @@ def fly_replay(
     warning printed as it comes (``replay`` and ``demo``)."""
     from rmfcli.replay import replay
 
-    if bag is None:
-        from rmfcli.dataset import bundled_bag
-
-        bag = bundled_bag(progress=lambda msg: click.echo(msg, err=True))
     return replay(
-        bag,
+        bag_or_bundled(bag),
         controller,
         settings,
         controller_name=controller_name,

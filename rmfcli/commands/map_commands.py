@@ -15,6 +15,8 @@ from rmfcli.commands.source_options import (
     SOR_K,
     SOR_N,
     SOR_SEM,
+    bag_name,
+    bag_or_bundled,
     poses_option,
     reader_options,
     source_options,
@@ -110,7 +112,6 @@ def map_cmd(
     simulated in the map with the recorded one (docs/data.md, "Maps from recordings").
     Without BAG, the bundled (synthetic) mine flight.
     """
-    from rmfcli.dataset import bundled_bag, bundled_bag_path
     from rmfcli.filtering import SorParams
     from rmfcli.mapping import map_file_names, map_recording
     from rmfcli.outputs import check_distinct
@@ -118,7 +119,7 @@ def map_cmd(
     mesh_path, points_path = map_file_names(output)
     check_distinct(
         {
-            "BAG": bag or bundled_bag_path(),
+            "BAG": bag_name(bag),
             "--waypoints": waypoint_file,
             "--meta": meta,
             "--poses-file": poses_file,
@@ -131,7 +132,7 @@ def map_cmd(
         ],
     )
     sor = None if no_filter else SorParams(k=sor_k, std_ratio=sor_n, semantics=sor_semantics)
-    path = bag or bundled_bag(progress=lambda msg: click.echo(msg, err=True))
+    path = bag_or_bundled(bag)
     summary = map_recording(
         path,
         output,

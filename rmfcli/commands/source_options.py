@@ -39,6 +39,25 @@ SOR_SEM = click.option(
 )
 
 
+def bag_or_bundled(bag: Path | None) -> Path:
+    """BAG, or the bundled flight (generated on first use)."""
+    if bag is not None:
+        return bag
+    from rmfcli.dataset import bundled_bag
+
+    return bundled_bag(progress=lambda msg: click.echo(msg, err=True))
+
+
+def bag_name(bag: Path | None) -> Path:
+    """BAG, or where the bundled flight lies (without generating it): what outputs are checked
+    against before any work."""
+    if bag is not None:
+        return bag
+    from rmfcli.dataset import bundled_bag_path
+
+    return bundled_bag_path()
+
+
 def poses_option(func: F) -> F:
     """``--poses recorded|lidar-odometry|auto``."""
     return click.option(

@@ -46,9 +46,6 @@ from rmfcli.sim.world import World
 
 Task = Literal["oa", "tracking"]
 
-# A world flight's time limit is ``rmfcli.sim.course.time_limit_s``.
-WORLD_TIME_PER_M_S = course.TIME_PER_M_S
-WORLD_MIN_TIME_S = course.MIN_TIME_S
 # Training episodes end when the RMF leaves the arena by this much, or climbs above this.
 OUT_OF_BOUNDS_MARGIN_M = 1.0
 MAX_TRAINING_Z_M = 8.0
