@@ -32,6 +32,26 @@ faced head-on — keeps its centre. Where the guess is wrong (a column
 at a bin's centre beside a nearer wall) the direction is off by half a bin, and the bound on
 approaching it loosens by 1/cos(22.5°) = 8 % at eight sectors.
 
+**Decision — roofs and floors.** The band (±22.5° for the thesis layout) sees a roof or a floor
+only obliquely, nearest at the band's outer edge; taken at the bin's direction, a roof 0.2 m
+above the RMF reads as eight walls 0.5 m away all round it, and every horizontal move is
+refused (the RMF stalled under pipes and drift roofs of the confined suite this way). Where an
+outer stack's bin is nearer than the bin inside it in the same sector (``surfaces``) the
+surface runs on beyond the band: the two returns, at the edges where each bin's minimum lies,
+span a line in the sector's vertical plane, and the foot of the perpendicular from the LiDAR
+to that line is the surface's nearest point — straight above for a flat roof, at the true
+height. A bin whose inner neighbour is more than ``surface_ratio`` times as far (a lone pipe in
+an otherwise open band) is no surface, and keeps its edge direction. A bound whose direction
+is vertical stops at ``stop_distance_vertical_m`` (the RMF is 0.10 m tall, 0.30 m wide),
+blended by the direction's squared vertical component in between.
+
+**Decision — a return must persist.** Mist and spurious returns come and go from one scan to
+the next; rock stays. A bin's range is taken as the larger of this scan's and the previous
+scan's less the distance the RMF can close in one decision (``|v| · decision_period_s``), so a
+single-scan return nearer than the stop distance no longer flings the RMF back (``persist``),
+while a real obstacle bounds one decision later at most. This makes the filter stateful:
+``reset()`` between episodes.
+
 Why d_stop is well outside the RMF's 0.15 m half-width: the LiDAR drops returns nearer than
 its minimum range (0.3 m for the Ouster profiles), so a wall closer than that vanishes from
 ``s_pc``; the filter must act before the RMF gets there.
@@ -47,6 +67,7 @@ import numpy as np
 import numpy.typing as npt
 
 from rmfcli.controllers import bin_directions
+from rmfcli.detour import Detour
 from rmfcli.errors import ConfigError
 from rmfcli.features import FeatureParams
 from rmfcli.flight import Controller
@@ -54,6 +75,10 @@ from rmfcli.flight import Controller
 # The observation's layout (SPEC §3): [p_ref − p (3), −v (3), s_pc (N·K)].
 _VELOCITY = slice(3, 6)
 _FEATURES_START = 6
+
+
+# The on/off settings of ``SafetyParams``; every other one is a positive number.
+_SWITCHES = ("edges", "surfaces", "persist", "detour")
 
 
 @dataclass(frozen=True)
@@ -74,6 +99,16 @@ class SafetyParams:
         edges: a bin whose neighbour is as near takes the shared edge's direction (module
             docstring); False: every bin its centre.
         edge_tolerance: "as near": within this fraction of the bin's own range.
+        surfaces: an outer stack's bin nearer than the one inside it is a roof or a floor
+            running on beyond the band (module docstring); False: the band's edge direction.
+        surface_ratio: the inner bin may be at most this many times as far for that.
+        stop_distance_vertical_m: the stop distance of a bound straight up or down, metres.
+        persist: a bin's range is the larger of this and the previous observation's
+            (less the closing distance of one decision); False: this observation alone.
+        decision_period_s: time between observations, seconds (the persistence's slack).
+        detour: when the filter has held the RMF short of its waypoint, steer the
+            controller's reference round the obstacle (``rmfcli.detour``, its defaults);
+            False: the controller alone decides.
     """
 
     stop_distance_m: float = 0.5
@@ -85,12 +120,21 @@ class SafetyParams:
     sweeps: int = 30
     edges: bool = True
     edge_tolerance: float = 0.05
+    surfaces: bool = True
+    surface_ratio: float = 4.0
+    stop_distance_vertical_m: float = 0.35
+    persist: bool = True
+    decision_period_s: float = 0.1
+    detour: bool = True
 
     def __post_init__(self) -> None:
-        if not isinstance(self.edges, bool):
-            raise ConfigError(f"safety filter: edges must be true or false, got {self.edges!r}")
+        for name in _SWITCHES:
+            if not isinstance(getattr(self, name), bool):
+                raise ConfigError(
+                    f"safety filter: {name} must be true or false, got {getattr(self, name)!r}"
+                )
         for f in fields(self):
-            if f.name == "edges":
+            if f.name in _SWITCHES:
                 continue
             value = getattr(self, f.name)
             if not (isinstance(value, int | float) and np.isfinite(value) and value > 0):
@@ -99,6 +143,10 @@ class SafetyParams:
                 )
         if not isinstance(self.sweeps, int) or isinstance(self.sweeps, bool):
             raise ConfigError(f"safety filter: sweeps must be an integer, got {self.sweeps!r}")
+        if self.surface_ratio <= 1.0:
+            raise ConfigError(
+                f"safety filter: surface_ratio must exceed 1, got {self.surface_ratio!r}"
+            )
         if self.influence_m <= self.stop_distance_m:
             raise ConfigError(
                 f"safety filter: influence_m ({self.influence_m}) must exceed stop_distance_m "
@@ -118,34 +166,64 @@ class SafetyParams:
 
 
 class SafetyFilter:
-    """Maps (observation, action) to the nearest safe action (module docstring)."""
+    """Maps (observation, action) to the nearest safe action (module docstring).
+
+    Stateful when ``params.persist``: it keeps the previous observation's bins, so call
+    ``reset()`` at the start of every episode."""
 
     def __init__(self, features: FeatureParams, params: SafetyParams | None = None) -> None:
         self.features = features
         self.params = params or SafetyParams()
         self._directions = bin_directions(features)  # (N·K, 3) unit, {b}
         self._geometry = _BinGeometry(features)
+        self._previous: npt.NDArray[np.float64] | None = None
+
+    def reset(self) -> None:
+        """Forgets the previous observation (a new episode)."""
+        self._previous = None
+
+    def ranges(
+        self,
+        observation: npt.NDArray[np.floating[Any]],
+        previous: npt.NDArray[np.float64] | None = None,
+    ) -> npt.NDArray[np.float64]:
+        """(N·K,) the bin ranges the bounds use, metres: the observation's, or with
+        ``previous`` (the last observation's bins) the persistent ones (module docstring)."""
+        obs = np.asarray(observation, dtype=np.float64).reshape(-1)
+        ranges = obs[_FEATURES_START : _FEATURES_START + self.features.size]
+        if previous is None or not self.params.persist:
+            return ranges
+        closing_m = float(np.linalg.norm(obs[_VELOCITY])) * self.params.decision_period_s
+        return np.fmax(ranges, previous - closing_m)
 
     def bounds(
-        self, observation: npt.NDArray[np.floating[Any]]
+        self,
+        observation: npt.NDArray[np.floating[Any]],
+        previous: npt.NDArray[np.float64] | None = None,
     ) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
-        """The active half-spaces nᵀa ≤ c of one observation: (J, 3) normals, (J,) limits m/s²."""
+        """The active half-spaces nᵀa ≤ c of one observation: (J, 3) normals, (J,) limits m/s².
+        ``previous``: the last observation's bin ranges (``ranges``), when persistence is on."""
         p = self.params
         obs = np.asarray(observation, dtype=np.float64).reshape(-1)
         velocity = -obs[_VELOCITY]
-        ranges = obs[_FEATURES_START : _FEATURES_START + self.features.size]
+        ranges = self.ranges(obs, previous)
         near = np.isfinite(ranges) & (ranges < p.influence_m)
         n = self._directions[near]
         d = ranges[near]
         if p.edges and len(d):
-            n, bounding = self._geometry.directions(
-                np.where(np.isfinite(ranges), ranges, np.inf), near, p.edge_tolerance
-            )
+            finite = np.where(np.isfinite(ranges), ranges, np.inf)
+            n, bounding = self._geometry.directions(finite, near, p.edge_tolerance)
+            if p.surfaces:
+                n, d = self._geometry.surfaces(
+                    finite, near, n, d, p.edge_tolerance, p.surface_ratio
+                )
             n, d = n[bounding], d[bounding]
+        # The stop distance shrinks towards the vertical: the RMF is flatter than it is wide.
+        stop = p.stop_distance_m + (p.stop_distance_vertical_m - p.stop_distance_m) * n[:, 2] ** 2
         allowed = np.where(
-            d >= p.stop_distance_m,
-            np.sqrt(2.0 * p.brake_mps2 * np.maximum(d - p.stop_distance_m, 0.0)),
-            -p.recede_gain * (p.stop_distance_m - d),
+            d >= stop,
+            np.sqrt(2.0 * p.brake_mps2 * np.maximum(d - stop, 0.0)),
+            -p.recede_gain * (stop - d),
         )
         return n, (allowed - n @ velocity) / p.response_s
 
@@ -156,7 +234,9 @@ class SafetyFilter:
         p = self.params
         a_max = p.accel_limit_mps2
         a = np.clip(np.asarray(action, dtype=np.float64).reshape(3), -a_max, a_max)
-        n, c = self.bounds(observation)
+        n, c = self.bounds(observation, self._previous)
+        obs = np.asarray(observation, dtype=np.float64).reshape(-1)
+        self._previous = obs[_FEATURES_START : _FEATURES_START + self.features.size].copy()
         if len(c) == 0 or np.all(n @ a <= c):
             return a.astype(np.float32)
         # The box as six more half-spaces, so the projection respects it too.
@@ -194,6 +274,13 @@ class _BinGeometry:
             [np.where(k < n_k - 1, s * n_k + k + 1, -1), np.where(k > 0, s * n_k + k - 1, -1)],
             axis=1,
         )
+        # An outer stack's bin, its inner neighbour, and the edges where each one's minimum
+        # lies for a surface that comes nearer outwards: the band's edge, the shared edge.
+        outer = (k == 0) | (k == n_k - 1) if n_k >= 2 else np.zeros(len(k), dtype=bool)
+        self.outer = outer
+        self.inner = np.where(k == 0, self.el_neighbours[:, 0], self.el_neighbours[:, 1])
+        self.outer_edge = np.where(k == 0, self.elevation[:, 2], self.elevation[:, 1])
+        self.shared_edge = np.where(k == 0, self.elevation[:, 1], self.elevation[:, 2])
 
     def directions(
         self, ranges: npt.NDArray[np.float64], near: npt.NDArray[np.bool_], tolerance: float
@@ -209,6 +296,45 @@ class _BinGeometry:
         el, nearer = _choose(self.elevation[near], self.el_neighbours[near], ranges, d, tolerance)
         unit = np.stack([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)], axis=1)
         return unit, ~nearer
+
+    def surfaces(
+        self,
+        ranges: npt.NDArray[np.float64],
+        near: npt.NDArray[np.bool_],
+        unit: npt.NDArray[np.float64],
+        d: npt.NDArray[np.float64],
+        tolerance: float,
+        ratio: float,
+    ) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
+        """The ``near`` bins' (J, 3) directions and (J,) distances with every roof or floor
+        bin's replaced by the nearest point of the line through its two returns (module
+        docstring); the other bins' as given."""
+        idx = np.flatnonzero(near)
+        inner = self.inner[idx]
+        d_in = np.where(inner >= 0, ranges[np.maximum(inner, 0)], np.inf)
+        surface = self.outer[idx] & (d_in > d * (1.0 + tolerance)) & (d_in <= ratio * d)
+        if not surface.any():
+            return unit, d
+        rows = idx[surface]
+        # The sector's vertical plane: h along the bin's azimuth, z up.
+        e_out, e_in = self.outer_edge[rows], self.shared_edge[rows]
+        p_out = np.stack([d[surface] * np.cos(e_out), d[surface] * np.sin(e_out)], axis=1)
+        p_in = np.stack([d_in[surface] * np.cos(e_in), d_in[surface] * np.sin(e_in)], axis=1)
+        t = p_out - p_in
+        s = -np.einsum("ij,ij->i", p_in, t) / np.einsum("ij,ij->i", t, t)
+        # The foot lies beyond the outer return where the surface runs on past the band; where
+        # it does not, the outer return is itself the nearest point.
+        foot = np.where((s > 1.0)[:, None], p_in + s[:, None] * t, p_out)
+        h = np.maximum(foot[:, 0], 0.0)  # beyond the vertical: the point straight above/below
+        z = foot[:, 1]
+        dist = np.hypot(h, z)
+        el = np.arctan2(z, h)
+        u = unit[surface]
+        az = np.arctan2(u[:, 1], u[:, 0])
+        unit, d = unit.copy(), d.copy()
+        unit[surface] = np.stack([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)], 1)
+        d[surface] = dist
+        return unit, d
 
 
 def _choose(
@@ -253,19 +379,26 @@ def _project(
 
 
 class FilteredController:
-    """A controller whose every action passes through a ``SafetyFilter`` first."""
+    """A controller whose every action passes through a ``SafetyFilter`` first, and whose
+    reference is steered round what holds it still (``rmfcli.detour``) when the filter's
+    settings ask for it. The filter always judges the observation as measured."""
 
     def __init__(self, controller: Controller, safety: SafetyFilter) -> None:
         self.controller = controller
         self.safety = safety
+        self.detour = Detour(safety.features) if safety.params.detour else None
 
     def reset(self) -> None:
+        self.safety.reset()
+        if self.detour is not None:
+            self.detour.reset()
         reset = getattr(self.controller, "reset", None)
         if reset is not None:
             reset()
 
     def __call__(self, observation: npt.NDArray[np.float32]) -> npt.NDArray[np.float32]:
-        return self.safety(observation, self.controller(observation))
+        seen = observation if self.detour is None else self.detour(observation)
+        return self.safety(observation, self.controller(seen))
 
 
 class SafetyFilterWrapper(gym.Wrapper[Any, Any, Any, Any]):
@@ -280,6 +413,7 @@ class SafetyFilterWrapper(gym.Wrapper[Any, Any, Any, Any]):
 
     def reset(self, **kwargs: Any) -> tuple[Any, dict[str, Any]]:
         obs, info = self.env.reset(**kwargs)
+        self.safety.reset()
         self._observation = obs
         return obs, info
 

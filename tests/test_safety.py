@@ -210,3 +210,72 @@ def test_an_obstacle_faced_head_on_still_brakes_with_edges() -> None:
     obs = np.concatenate([[5.0, 0.0, 0.0], [-0.8, 0.0, 0.0], s_pc]).astype(np.float32)
     out = SafetyFilter(FEATURES)(obs, np.array([1.0, 0.0, 0.0], dtype=np.float32))
     assert out[0] < -0.5  # braking hard: 0.8 m/s with 0.3 m left before the stop distance
+
+
+def _roof_observation(height_m: float, velocity: tuple[float, float, float]) -> np.ndarray:
+    """A flat roof ``height_m`` above the LiDAR, seen by the thesis band (±22.5°)."""
+    from rmfcli.features import pointcloud_features
+
+    x, y = np.meshgrid(np.linspace(-8, 8, 641), np.linspace(-8, 8, 641))
+    roof = np.stack([x.ravel(), y.ravel(), np.full(x.size, height_m)], axis=1)
+    s_pc = pointcloud_features(roof, FEATURES)
+    return np.concatenate([[5.0, 0.0, 0.0], -np.asarray(velocity), s_pc]).astype(np.float32)
+
+
+def test_a_roof_just_above_does_not_read_as_walls_all_round() -> None:
+    """0.18 m under a roof the top stack reads 0.47 m in all eight sectors. Taken along the
+    bins, that is eight walls inside the stop distance and every horizontal move is refused (the
+    stall under pipes and drift roofs); the line through each sector's two returns puts the
+    roof straight above, at its height, and the RMF flies on level."""
+    obs = _roof_observation(0.18, (0.0, 0.0, 0.0))
+    assert obs[6:].reshape(8, 3)[:, 0].max() < 0.5  # the top stack sees the roof close
+    forward = np.array([1.0, 0.0, 0.0], dtype=np.float32)
+    along_bins = SafetyFilter(FEATURES, SafetyParams(surfaces=False))(obs, forward)
+    as_surface = SafetyFilter(FEATURES)(obs, forward)
+    assert along_bins[0] < 0.2  # forward refused
+    assert as_surface[0] > 0.9  # forward allowed
+    # Up is refused: the roof is 0.18 m away, inside the vertical stop distance (0.35 m).
+    up = SafetyFilter(FEATURES)(obs, np.array([0.0, 0.0, 1.0], dtype=np.float32))
+    assert up[2] < 0.0
+
+
+def test_a_roof_farther_than_the_vertical_stop_distance_lets_the_rmf_climb_slowly() -> None:
+    f = SafetyFilter(FEATURES)
+    params = f.params
+    n, c = f.bounds(_roof_observation(0.5, (0.0, 0.0, 0.0)))
+    vertical = n[:, 2] > 0.99
+    assert vertical.any()
+    # Hovering, the bound is allowed speed / response time, for the roof's true distance.
+    allowed = np.sqrt(2 * params.brake_mps2 * (0.5 - params.stop_distance_vertical_m))
+    np.testing.assert_allclose(c[vertical], allowed / params.response_s, rtol=0.05)
+
+
+def test_a_single_scan_return_does_not_fling_the_rmf_back() -> None:
+    """Mist: a return 0.35 m ahead in one scan and gone in the next was not there the scan
+    before, so the persistent range ignores it; rock that stays bounds from its second scan."""
+    j = 0 * FEATURES.stacks + 1
+    forward = np.array([0.5, 0.0, 0.0], dtype=np.float32)
+    clear = observation((0.3, 0.0, 0.0), {})
+    mist = observation((0.3, 0.0, 0.0), {j: 0.35})
+    f = SafetyFilter(FEATURES)
+    f(clear, forward)
+    np.testing.assert_allclose(f(mist, forward), forward)
+    f.reset()  # a new episode: nothing remembered, so the first scan is trusted
+    assert f(mist, forward) @ bin_directions(FEATURES)[j] < 0.0
+    f.reset()
+    f(mist, forward)
+    assert f(mist, forward) @ bin_directions(FEATURES)[j] < 0.0  # it stayed: rock
+    once = SafetyFilter(FEATURES, SafetyParams(persist=False))
+    once(clear, forward)
+    assert once(mist, forward) @ bin_directions(FEATURES)[j] < 0.0
+
+
+def test_persistence_never_hides_what_the_rmf_closes_on() -> None:
+    """Flying at 1 m/s at a wall, the previous scan's range less one decision's travel is no
+    more than this scan's: the bound is the one of this scan alone."""
+    j = 0 * FEATURES.stacks + 1
+    f, fresh = SafetyFilter(FEATURES), SafetyFilter(FEATURES, SafetyParams(persist=False))
+    before = observation((1.0, 0.0, 0.0), {j: 0.95})
+    now = observation((1.0, 0.0, 0.0), {j: 0.85})
+    f(before, np.zeros(3))
+    np.testing.assert_allclose(f.bounds(now, f._previous)[1], fresh.bounds(now)[1])

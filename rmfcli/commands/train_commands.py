@@ -425,7 +425,10 @@ def policy_info(path: Path, as_json: bool) -> None:
         settings = SafetyParams.from_dict(meta["safety_filter"]).to_dict()
         click.echo(
             "  flies behind the LiDAR safety filter: "
-            + ", ".join(f"{k} {v:g}" for k, v in settings.items())
+            + ", ".join(
+                f"{k} {str(v).lower() if isinstance(v, bool) else format(v, 'g')}"
+                for k, v in settings.items()
+            )
         )
     click.echo(
         f"  training     preset {meta['preset']}, stage {meta['stage']}, {meta['steps']} steps, seed {meta['seed']}"
