@@ -11,11 +11,18 @@ odometry error to its waypoint, nothing of the world.
 Rules, in metres, seconds and {w} (the RMF holds yaw 0, so the bins' {b} directions are {w}'s):
 
 * **Stalled**: the distance to the waypoint has not shrunk by ``progress_m`` for ``stall_s``.
-* **Detour**: among the bins at least ``free_m`` deep, the one whose centre direction is nearest
-  the goal's, but at least ``min_turn_deg`` off it (the goal's own direction did not work); the
+* **Detour**: among the bins at least ``free_m`` deep with a neighbour in azimuth at least
+  ``flank_m`` deep (a slot between two rocks at the stop distance is no way through), the
+  one whose centre direction is nearest the goal's, but at least ``min_turn_deg`` off it (the
+  goal's own direction did not work), and not one that already failed for this waypoint (a
+  detour that ran out of time is not tried again while another is open); the
   side (clockwise or not) of a waypoint's first detour is preferred for its later ones, as a wall
   follower keeps its hand on one wall. The reference becomes the point ``reach`` along that
   direction (the bin's depth less ``stop_m``, at most ``max_detour_m``), held in {w}.
+* **Up or down** is a candidate too, towards the goal's side, where the goal lies at least
+  ``min_climb_deg`` above or below (a shaft whose next waypoint is up and across, behind rock):
+  the band does not see straight up, so it is taken ``max_detour_m`` deep, and the safety
+  filter, which sees a roof or a floor through the outer stacks, stops it short of one.
 * **Back to the waypoint** when that point is within ``arrive_m``, or after its time (its length
   at ``speed_mps`` plus ``grace_s``); the stall clock starts again.
 
@@ -41,6 +48,8 @@ _ERROR = slice(0, 3)
 _FEATURES_START = 6
 # A jump of the waypoint distance by more than this in one decision is a new waypoint, metres.
 _NEW_WAYPOINT_M = 1.0
+# Two headings this close (cosine; 30°) are the same detour.
+_SAME_HEADING = math.cos(math.radians(30.0))
 # The preferred side's head start in the choice of a detour, as a cosine.
 _SIDE_BONUS = 0.3
 
@@ -53,6 +62,8 @@ class DetourParams:
     progress_m: float = 0.5
     free_m: float = 1.5
     min_turn_deg: float = 40.0
+    min_climb_deg: float = 17.5
+    flank_m: float = 0.8
     stop_m: float = 0.5
     max_detour_m: float = 2.0
     arrive_m: float = 0.4
@@ -99,6 +110,8 @@ class Detour:
         self._stalled_s = 0.0
         self._side = 0  # +1 counter-clockwise of the goal, −1 clockwise, 0 not chosen yet
         self._target: npt.NDArray[np.float64] | None = None  # detour point − p_ref, {w}
+        self._heading: npt.NDArray[np.float64] | None = None  # its unit direction, {w}
+        self._failed: list[npt.NDArray[np.float64]] = []  # this waypoint's timed-out headings
         self._left_s = 0.0
         self.detours = 0  # how many this episode (for reports and tests)
 
@@ -123,7 +136,10 @@ class Detour:
         if self._target is not None:
             to_target = self._target + error  # (D − p_ref) + (p_ref − p) = D − p
             self._left_s -= p.decision_period_s
-            if float(np.linalg.norm(to_target)) < p.arrive_m or self._left_s <= 0.0:
+            arrived = float(np.linalg.norm(to_target)) < p.arrive_m
+            if arrived or self._left_s <= 0.0:
+                if not arrived and self._heading is not None:
+                    self._failed.append(self._heading)
                 self._end(distance)
             else:
                 return _with_error(obs, to_target)
@@ -131,6 +147,7 @@ class Detour:
             offset = self._choose(obs, error)
             if offset is not None:
                 self._target = offset - error  # D − p_ref
+                self._heading = offset / float(np.linalg.norm(offset))
                 self._left_s = float(np.linalg.norm(offset)) / p.speed_mps + p.grace_s
                 self.detours += 1
                 self._stalled_s = 0.0
@@ -142,6 +159,7 @@ class Detour:
         self._stalled_s = 0.0
         self._side = 0
         self._target = None
+        self._failed = []
 
     def _end(self, distance: float) -> None:
         self._target = None
@@ -154,10 +172,21 @@ class Detour:
         p = self.params
         ranges = obs[_FEATURES_START : _FEATURES_START + self.features.size].astype(np.float64)
         goal = error / max(float(np.linalg.norm(error)), 1e-9)
-        u = self._directions
+        vertical = np.array([[0.0, 0.0, 1.0 if goal[2] >= 0.0 else -1.0]])
+        climb = abs(float(goal[2])) >= math.sin(math.radians(p.min_climb_deg))
+        u = np.vstack([self._directions, vertical])
+        ranges = np.append(ranges, p.max_detour_m + p.stop_m if climb else 0.0)
         cosine = u @ goal
-        open_ = np.isfinite(ranges) & (ranges >= p.free_m)
+        bins = ranges[:-1].reshape(self.features.sectors, self.features.stacks)
+        flanks = np.maximum(np.roll(bins, 1, axis=0), np.roll(bins, -1, axis=0)).reshape(-1)
+        flanks = np.append(flanks, np.inf)  # the vertical has no neighbours in azimuth
+        open_ = np.isfinite(ranges) & (ranges >= p.free_m) & (flanks >= p.flank_m)
         open_ &= cosine <= math.cos(math.radians(p.min_turn_deg))
+        tried = np.zeros(len(u), dtype=bool)
+        for heading in self._failed:
+            tried |= u @ heading > _SAME_HEADING
+        if (open_ & ~tried).any():
+            open_ &= ~tried
         if not open_.any():
             return None
         # Which side of the goal each direction lies on, about the vertical.

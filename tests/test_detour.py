@@ -101,3 +101,40 @@ def test_no_open_bin_no_detour() -> None:
 def test_bad_settings_are_refused(bad: dict[str, object]) -> None:
     with pytest.raises(ConfigError, match="detour"):
         DetourParams.from_dict(bad)
+
+
+def _stall(d: Detour, obs: np.ndarray) -> np.ndarray:
+    params = d.params
+    for _ in range(int(params.stall_s / params.decision_period_s) + 1):
+        seen = d(obs)
+    return seen
+
+
+def test_a_slot_between_two_rocks_is_no_way_round() -> None:
+    """Sector 6 is deep but both its neighbours are rock at the stop distance: the detour takes
+    the open side beyond instead."""
+    error = np.array([-3.6, -4.1, 0.0])  # the goal in sector 5 (225°–270°)
+    obs = observation(error, (3, 4, 5, 7))
+    seen = _stall(Detour(FEATURES), obs)
+    heading = np.degrees(np.arctan2(seen[1], seen[0])) % 360.0
+    assert not 270.0 <= heading <= 315.0  # not into the slot
+    assert 0.0 <= heading <= 135.0  # out the way it came
+
+
+def test_a_detour_that_ran_out_of_time_is_not_tried_again() -> None:
+    d = Detour(FEATURES)
+    stuck = observation(np.array([5.0, 0.3, 0.0]), (0, 7))
+    first = _stall(d, stuck)[:3].astype(np.float64)
+    while d.active:  # held where it is: the detour point is never reached
+        d(stuck)
+    second = _stall(d, stuck)[:3].astype(np.float64)
+    assert d.detours == 2
+    cosine = first @ second / (np.linalg.norm(first) * np.linalg.norm(second))
+    assert cosine < np.cos(np.radians(30.0))
+
+
+def test_a_goal_up_and_across_behind_rock_climbs() -> None:
+    """Rock in every sector but one behind: the goal lies up and ahead, so the detour is up."""
+    obs = observation(np.array([4.0, 1.0, 4.6]), tuple(range(7)))
+    seen = _stall(Detour(FEATURES), obs)
+    np.testing.assert_allclose(seen[:3] / np.linalg.norm(seen[:3]), [0.0, 0.0, 1.0], atol=1e-6)
