@@ -33,7 +33,7 @@ controller, and the safety filter, as measured.
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass, fields
+from dataclasses import dataclass, fields
 from typing import Any
 
 import numpy as np
@@ -80,17 +80,6 @@ class DetourParams:
                 raise ConfigError(f"detour: {f.name} must be a positive number, got {value!r}")
         if self.free_m <= self.stop_m:
             raise ConfigError(f"detour: free_m ({self.free_m}) must exceed stop_m ({self.stop_m})")
-
-    def to_dict(self) -> dict[str, Any]:
-        return asdict(self)
-
-    @classmethod
-    def from_dict(cls, data: dict[str, Any]) -> DetourParams:
-        known = {f.name for f in fields(cls)}
-        unknown = sorted(set(data) - known)
-        if unknown:
-            raise ConfigError(f"detour: unknown setting(s) {', '.join(unknown)}")
-        return cls(**data)
 
 
 class Detour:

@@ -96,11 +96,11 @@ def test_no_open_bin_no_detour() -> None:
 
 @pytest.mark.parametrize(
     "bad",
-    [{"stall_s": 0.0}, {"free_m": float("nan")}, {"stop_m": True}, {"free_m": 0.4}, {"x": 1}],
+    [{"stall_s": 0.0}, {"free_m": float("nan")}, {"stop_m": True}, {"free_m": 0.4}],
 )
-def test_bad_settings_are_refused(bad: dict[str, object]) -> None:
+def test_bad_settings_are_refused(bad: dict[str, float]) -> None:
     with pytest.raises(ConfigError, match="detour"):
-        DetourParams.from_dict(bad)
+        DetourParams(**bad)
 
 
 def _stall(d: Detour, obs: np.ndarray) -> np.ndarray:

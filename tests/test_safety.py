@@ -279,3 +279,28 @@ def test_persistence_never_hides_what_the_rmf_closes_on() -> None:
     now = observation((1.0, 0.0, 0.0), {j: 0.85})
     f(before, np.zeros(3))
     np.testing.assert_allclose(f.bounds(now, f._previous)[1], fresh.bounds(now)[1])
+
+
+def test_behind_the_filter_a_stalled_controller_is_given_a_detour() -> None:
+    """The filter holds a goal-seeker in front of rock; after the stall time the controller is
+    asked for another point (rmfcli.detour), while the filter still judges the measured
+    observation. ``detour: false`` leaves it asking for the waypoint."""
+    seen: list[np.ndarray] = []
+
+    def goal_seeker(obs: np.ndarray) -> np.ndarray:
+        seen.append(obs.copy())
+        return np.clip(obs[:3], -1.0, 1.0).astype(np.float32)
+
+    rock = {s * FEATURES.stacks + k: 0.45 for s in (0, 7) for k in range(FEATURES.stacks)}
+    obs = observation((0.0, 0.0, 0.0), rock)
+    flown = FilteredController(goal_seeker, SafetyFilter(FEATURES))
+    flown.reset()
+    actions = [flown(obs) for _ in range(60)]
+    assert np.linalg.norm(seen[0][:3] - obs[:3]) == 0.0
+    assert np.linalg.norm(seen[-1][:3] - obs[:3]) > 1.0  # a detour point, not the waypoint
+    assert actions[-1][1] > 0.3 or actions[-1][1] < -0.3  # sideways, round the rock
+    plain = FilteredController(goal_seeker, SafetyFilter(FEATURES, SafetyParams(detour=False)))
+    seen.clear()
+    for _ in range(60):
+        plain(obs)
+    assert all(np.array_equal(s[:3], obs[:3]) for s in seen)
