@@ -12,7 +12,7 @@ Variants:
 - ``no-stage-5``: the stage-4 policy itself, not trained further (evaluation only).
 
 Each run folder gets ``heldout.json``: the same held-out legs of the full stage 5 for every
-variant (the trainer's own ``stage-5/eval.json`` is flown in the variant's environment);
+variant, each flown behind the same safety filter and detour (the trainer's own ``stage-5/eval.json`` is flown in the variant's environment);
 ``--suite-subset`` also flies one
 seed per kind and difficulty of the confined suite (9 worlds, 2 episodes each) into
 ``suite.json``.
@@ -45,6 +45,7 @@ def main() -> None:
     ap.add_argument("--out", type=Path, default=Path("runs/ablation"))
     ap.add_argument("--suite-subset", action="store_true")
     ap.add_argument("--eval-episodes", type=int, default=100)
+    ap.add_argument("--num-envs", type=int, default=1)
     args = ap.parse_args()
 
     from rmfcli.evaluate import controller_spec, evaluate
@@ -53,7 +54,12 @@ def main() -> None:
 
     out = args.out / args.variant
     cfg = preset_config(
-        "default", "oa", (5,), steps=args.steps, num_envs=2, eval_episodes=args.eval_episodes
+        "default",
+        "oa",
+        (5,),
+        steps=args.steps,
+        num_envs=args.num_envs,
+        eval_episodes=args.eval_episodes,
     )
     cfg = replace(cfg, expert=replace(cfg.expert, demo_steps=args.demo_steps))
     if args.variant == "no-privileged-expert":
@@ -72,14 +78,20 @@ def main() -> None:
     from rmfcli.rl.evaluation import evaluate as stage_evaluate
     from rmfcli.rl.factory import env_config
     from rmfcli.rl.policy_file import load_policy
+    from rmfcli.safety import FilteredController, SafetyFilter, SafetyParams
 
+    # Every variant flies behind the same filter and detour (today's defaults), as the shipped
+    # policy does: the variants differ in their training only.
+    actor = load_policy(policy)
+    flown = FilteredController(actor, SafetyFilter(actor.features, SafetyParams()))
     full = preset_config("default", "oa", (5,))
-    heldout = stage_evaluate(load_policy(policy), env_config(full, 5), args.eval_episodes)
+    heldout = stage_evaluate(flown, env_config(full, 5), args.eval_episodes)
     write_json(out / "heldout.json", heldout)
     print(args.variant, "held-out legs", heldout["success_rate"], heldout["collision_rate"])
     if args.suite_subset:
         worlds, groups = suite_subset()
-        report = evaluate(worlds, controller_spec(policy, None), episodes=2, seed=7, groups=groups)
+        spec = controller_spec(policy, None, safety_filter="on")
+        report = evaluate(worlds, spec, episodes=2, seed=7, groups=groups)
         (out / "suite.json").write_text(json.dumps(report["overall"], indent=2) + "\n")
         print(args.variant, report["overall"])
 
