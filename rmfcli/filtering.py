@@ -41,6 +41,7 @@ from __future__ import annotations
 import contextlib
 import math
 import signal
+import threading
 import time
 from collections import deque
 from collections.abc import Generator, Iterable, Iterator
@@ -387,19 +388,39 @@ def _chunks(
         yield chunk
 
 
+# Held back while a worker process starts (``_interrupts_blocked``).
+_INTERRUPTS = {signal.SIGINT, signal.SIGTERM}
+_MASKS = hasattr(signal, "pthread_sigmask")  # not on Windows
+
+
 @contextlib.contextmanager
-def _sigint_blocked() -> Iterator[None]:
-    """SIGINT held back from this thread inside: a process started here begins with it blocked
-    (a signal mask is inherited), so a Ctrl-C while it starts and imports cannot end it with a
-    traceback; this process still gets it, on the way out at the latest."""
-    if not hasattr(signal, "pthread_sigmask"):  # Windows
-        yield
-        return
-    before = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+def _interrupts_blocked() -> Iterator[None]:
+    """SIGINT and SIGTERM held back inside, for starting a worker process.
+
+    Two holds, for two reasons. The new process inherits this thread's signal mask, so it
+    begins with both blocked, and a Ctrl-C to the process group while it starts and imports
+    cannot end it with a traceback (``_sor_worker`` unblocks them). And this process must not
+    stop half-way through handing the new one its start-up data, which the child would then
+    report as "EOFError: Ran out of input", with a traceback: a mask is per thread, and a signal
+    sent to the process is taken by any thread that leaves it unblocked (Open3D's, rerun's)
+    while Python runs its handler in the main thread regardless, so the handlers themselves are
+    swapped for a recorder here and the signals raised again, in order, on the way out."""
+    held: list[int] = []
+    previous: dict[int, Any] = {}
+    if threading.current_thread() is threading.main_thread():
+        for interrupt in _INTERRUPTS:
+            previous[interrupt] = signal.signal(interrupt, lambda got, _frame: held.append(got))
+    mask = signal.pthread_sigmask(signal.SIG_BLOCK, _INTERRUPTS) if _MASKS else None
     try:
         yield
     finally:
-        signal.pthread_sigmask(signal.SIG_SETMASK, before)
+        if mask is not None:
+            signal.pthread_sigmask(signal.SIG_SETMASK, mask)
+        for number, handler in previous.items():
+            if handler is not None:  # None: a handler not set from Python, left as it is now
+                signal.signal(number, handler)
+        for got in dict.fromkeys(held):
+            signal.raise_signal(got)
 
 
 def _sor_worker(conn: Connection, params: SorParams) -> None:
@@ -408,7 +429,8 @@ def _sor_worker(conn: Connection, params: SorParams) -> None:
     # Ctrl-C reaches the whole process group; the parent decides, and ends its workers.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     if hasattr(signal, "pthread_sigmask"):
-        signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
+        # SIGTERM (the parent's terminate()) ends it at once from here on, without a word.
+        signal.pthread_sigmask(signal.SIG_UNBLOCK, _INTERRUPTS)
     while True:
         try:
             message = conn.recv()
@@ -530,7 +552,7 @@ class _SorPool:
         process = ctx.Process(
             target=_sor_worker, args=(child, self.params), daemon=True, name="rmfcli-sor"
         )
-        with _one_thread_each(), _sigint_blocked():
+        with _one_thread_each(), _interrupts_blocked():
             process.start()
             # Recorded before the block ends, where a Ctrl-C held back meanwhile is raised.
             self.slots.append(_Worker(process, parent))
