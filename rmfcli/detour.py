@@ -41,11 +41,8 @@ import numpy.typing as npt
 
 from rmfcli.controllers import bin_directions
 from rmfcli.errors import ConfigError
-from rmfcli.features import FeatureParams
+from rmfcli.features import OBS_FEATURES_START, OBS_GOAL_ERROR, FeatureParams
 
-# The observation's layout (SPEC §3): [p_ref − p (3), −v (3), s_pc (N·K)].
-_ERROR = slice(0, 3)
-_FEATURES_START = 6
 # A jump of the waypoint distance by more than this in one decision is a new waypoint, metres.
 _NEW_WAYPOINT_M = 1.0
 # Two headings this close (cosine; 30°) are the same detour.
@@ -113,7 +110,7 @@ class Detour:
         detour point in place of the error to the waypoint."""
         p = self.params
         obs = np.asarray(observation, dtype=np.float32).reshape(-1)
-        error = obs[_ERROR].astype(np.float64)  # p_ref − p
+        error = obs[OBS_GOAL_ERROR].astype(np.float64)  # p_ref − p
         distance = float(np.linalg.norm(error))
         if distance > self._last_distance_m + _NEW_WAYPOINT_M:
             self._new_waypoint()
@@ -159,7 +156,9 @@ class Detour:
     ) -> npt.NDArray[np.float64] | None:
         """(3,) the detour point relative to the RMF, metres, {w}; None without an open bin."""
         p = self.params
-        ranges = obs[_FEATURES_START : _FEATURES_START + self.features.size].astype(np.float64)
+        ranges = obs[OBS_FEATURES_START : OBS_FEATURES_START + self.features.size].astype(
+            np.float64
+        )
         goal = error / max(float(np.linalg.norm(error)), 1e-9)
         vertical = np.array([[0.0, 0.0, 1.0 if goal[2] >= 0.0 else -1.0]])
         climb = abs(float(goal[2])) >= math.sin(math.radians(p.min_climb_deg))
@@ -192,5 +191,5 @@ def _with_error(
     obs: npt.NDArray[np.float32], error: npt.NDArray[np.float64]
 ) -> npt.NDArray[np.float32]:
     out = obs.copy()
-    out[_ERROR] = error
+    out[OBS_GOAL_ERROR] = error
     return out

@@ -188,6 +188,13 @@ class RangeImageFeatures:
         return out
 
 
+# Where each part lies in the obstacle-avoidance observation [s_odom, s_pc] (SPEC §3): what a
+# controller or a layer around one reads out of it.
+OBS_GOAL_ERROR = slice(0, 3)  # p_ref − p, metres, {w}
+OBS_NEG_VELOCITY = slice(3, 6)  # −v, m/s, {w}
+OBS_FEATURES_START = 6  # s_pc (N·K) from here on
+
+
 def odometry_features(
     goal_world: FloatArray, position_world: FloatArray, velocity_world: FloatArray
 ) -> npt.NDArray[np.float32]:

@@ -67,15 +67,10 @@ import numpy as np
 import numpy.typing as npt
 
 from rmfcli.controllers import bin_directions
-from rmfcli.detour import Detour
+from rmfcli.detour import Detour, DetourParams
 from rmfcli.errors import ConfigError
-from rmfcli.features import FeatureParams
+from rmfcli.features import OBS_FEATURES_START, OBS_NEG_VELOCITY, FeatureParams
 from rmfcli.flight import Controller
-
-# The observation's layout (SPEC §3): [p_ref − p (3), −v (3), s_pc (N·K)].
-_VELOCITY = slice(3, 6)
-_FEATURES_START = 6
-
 
 # The on/off settings of ``SafetyParams``; every other one is a positive number.
 _SWITCHES = ("edges", "surfaces", "persist", "detour")
@@ -107,8 +102,9 @@ class SafetyParams:
             (less the closing distance of one decision); False: this observation alone.
         decision_period_s: time between observations, seconds (the persistence's slack).
         detour: when the filter has held the RMF short of its waypoint, steer the
-            controller's reference round the obstacle (``rmfcli.detour``, its defaults);
-            False: the controller alone decides.
+            controller's reference round the obstacle (``rmfcli.detour``, its defaults but
+            this filter's stop distance and decision period); False: the controller alone
+            decides.
     """
 
     stop_distance_m: float = 0.5
@@ -190,10 +186,10 @@ class SafetyFilter:
         """(N·K,) the bin ranges the bounds use, metres: the observation's, or with
         ``previous`` (the last observation's bins) the persistent ones (module docstring)."""
         obs = np.asarray(observation, dtype=np.float64).reshape(-1)
-        ranges = obs[_FEATURES_START : _FEATURES_START + self.features.size]
+        ranges = obs[OBS_FEATURES_START : OBS_FEATURES_START + self.features.size]
         if previous is None or not self.params.persist:
             return ranges
-        closing_m = float(np.linalg.norm(obs[_VELOCITY])) * self.params.decision_period_s
+        closing_m = float(np.linalg.norm(obs[OBS_NEG_VELOCITY])) * self.params.decision_period_s
         return np.fmax(ranges, previous - closing_m)
 
     def bounds(
@@ -205,7 +201,7 @@ class SafetyFilter:
         ``previous``: the last observation's bin ranges (``ranges``), when persistence is on."""
         p = self.params
         obs = np.asarray(observation, dtype=np.float64).reshape(-1)
-        velocity = -obs[_VELOCITY]
+        velocity = -obs[OBS_NEG_VELOCITY]
         ranges = self.ranges(obs, previous)
         near = np.isfinite(ranges) & (ranges < p.influence_m)
         n = self._directions[near]
@@ -235,8 +231,7 @@ class SafetyFilter:
         a_max = p.accel_limit_mps2
         a = np.clip(np.asarray(action, dtype=np.float64).reshape(3), -a_max, a_max)
         n, c = self.bounds(observation, self._previous)
-        obs = np.asarray(observation, dtype=np.float64).reshape(-1)
-        self._previous = obs[_FEATURES_START : _FEATURES_START + self.features.size].copy()
+        self._previous = self.ranges(observation).copy()  # this scan's own bins, for the next call
         if len(c) == 0 or np.all(n @ a <= c):
             return a.astype(np.float32)
         # The box as six more half-spaces, so the projection respects it too.
@@ -386,7 +381,15 @@ class FilteredController:
     def __init__(self, controller: Controller, safety: SafetyFilter) -> None:
         self.controller = controller
         self.safety = safety
-        self.detour = Detour(safety.features) if safety.params.detour else None
+        p = safety.params
+        self.detour = (
+            Detour(
+                safety.features,
+                DetourParams(stop_m=p.stop_distance_m, decision_period_s=p.decision_period_s),
+            )
+            if p.detour
+            else None
+        )
 
     def reset(self) -> None:
         self.safety.reset()
