@@ -3,6 +3,7 @@ independent QP solver and in flight."""
 
 from __future__ import annotations
 
+import itertools
 from pathlib import Path
 from typing import Any
 
@@ -55,10 +56,40 @@ def test_inside_the_stop_distance_it_backs_off() -> None:
     assert out @ bin_directions(FEATURES)[j] < -0.1
 
 
+def exact_projection(x0: np.ndarray, normals: np.ndarray, limits: np.ndarray) -> np.ndarray | None:
+    """The point nearest ``x0`` with ``normals @ x <= limits`` in 3-D, by enumerating active
+    sets of up to three constraints (the KKT point of each, kept if feasible with λ ≥ 0); None
+    where the set is empty. Independent of the filter's iteration, and of any library's
+    floating-point path: each candidate is a 3 × 3 solve at most."""
+    best: np.ndarray | None = None
+    tol = 1e-9
+    rows = range(len(limits))
+    for size in range(4):
+        for active in itertools.combinations(rows, size):
+            a = normals[list(active)]
+            b = limits[list(active)]
+            if size == 0:
+                x, lam = x0.copy(), np.zeros(0)
+            else:
+                gram = a @ a.T
+                if abs(np.linalg.det(gram)) < 1e-12:
+                    continue
+                lam = np.linalg.solve(gram, a @ x0 - b)
+                x = x0 - a.T @ lam
+            if np.any(lam < -tol) or np.any(normals @ x > limits + 1e-7):
+                continue
+            if best is None or np.sum((x - x0) ** 2) < np.sum((best - x0) ** 2) - 1e-12:
+                best = x
+    return best
+
+
 def test_matches_an_independent_qp_solver() -> None:
-    """On random feasible cases the filter's action is the QP's minimiser (SLSQP)."""
+    """On random feasible cases the filter's action is the QP's minimiser, found exactly by
+    active-set enumeration. Each case is a fresh filter's first decision: the filter is
+    stateful (returns persist a scan), and a case's answer must not depend on which cases
+    came before it."""
     rng = np.random.default_rng(3)
-    f = SafetyFilter(FEATURES, SafetyParams(sweeps=400))
+    params = SafetyParams(sweeps=400)
     checked = 0
     for _ in range(60):
         near = rng.choice(FEATURES.size, size=rng.integers(1, 4), replace=False)
@@ -66,22 +97,38 @@ def test_matches_an_independent_qp_solver() -> None:
             tuple(rng.uniform(-0.6, 0.6, 3)), {int(j): float(rng.uniform(0.6, 1.8)) for j in near}
         )
         action = rng.uniform(-1.0, 1.0, 3)
+        f = SafetyFilter(FEATURES, params)
         n, c = f.bounds(obs)
-        cons = [{"type": "ineq", "fun": lambda a, n=n, c=c: c - n @ a}]
+        eye = np.eye(3)
+        ref = exact_projection(
+            action, np.vstack([n, eye, -eye]), np.concatenate([c, np.full(6, 1.0)])
+        )
+        if ref is None:
+            continue  # infeasible within the box: no unique reference
+        np.testing.assert_allclose(f(obs, action), ref, atol=2e-3)
+        checked += 1
+    assert checked >= 40
+
+
+def test_the_reference_solver_agrees_with_slsqp_where_both_answer() -> None:
+    """The enumeration itself checked against SciPy on well-posed boxes (no filter involved)."""
+    rng = np.random.default_rng(5)
+    for _ in range(20):
+        normals = rng.normal(size=(3, 3))
+        limits = rng.uniform(0.1, 1.0, 3)
+        x0 = rng.uniform(-2.0, 2.0, 3)
+        ours = exact_projection(x0, normals, limits)
+        assert ours is not None  # x = 0 is always feasible here
         ref = minimize(
-            lambda a, target=action: np.sum((a - target) ** 2),
+            lambda a, x0=x0: np.sum((a - x0) ** 2),
             np.zeros(3),
-            jac=lambda a, target=action: 2 * (a - target),
-            bounds=[(-1.0, 1.0)] * 3,
-            constraints=cons,
+            jac=lambda a, x0=x0: 2 * (a - x0),
+            constraints=[{"type": "ineq", "fun": lambda a, n=normals, c=limits: c - n @ a}],
             method="SLSQP",
             options={"ftol": 1e-12, "maxiter": 500},
         )
-        if not ref.success or np.any(c - n @ ref.x < -1e-6):
-            continue  # infeasible within the box: no unique reference
-        np.testing.assert_allclose(f(obs, action), ref.x, atol=2e-3)
-        checked += 1
-    assert checked >= 40
+        if ref.success:
+            np.testing.assert_allclose(ours, ref.x, atol=1e-4)
 
 
 def test_output_is_finite_and_boxed_even_when_boxed_in() -> None:
