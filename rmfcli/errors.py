@@ -29,3 +29,7 @@ class PolicyError(RmfError):
 
 class OutputError(RmfError):
     """An output cannot be written, or would overwrite an input or another output."""
+
+
+class InputError(RmfError):
+    """An input cannot be read as given: a FIFO, a device or a socket where a file belongs."""

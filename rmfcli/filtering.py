@@ -41,7 +41,6 @@ from __future__ import annotations
 import contextlib
 import math
 import signal
-import threading
 import time
 from collections import deque
 from collections.abc import Generator, Iterable, Iterator
@@ -52,6 +51,7 @@ import numpy as np
 import numpy.typing as npt
 
 from rmfcli.errors import ConfigError, RmfError
+from rmfcli.outputs import interrupts_held
 
 if TYPE_CHECKING:
     from multiprocessing.connection import Connection
@@ -388,39 +388,8 @@ def _chunks(
         yield chunk
 
 
-# Held back while a worker process starts (``_interrupts_blocked``).
+# Held back while a worker process starts (``rmfcli.outputs.interrupts_held``).
 _INTERRUPTS = {signal.SIGINT, signal.SIGTERM}
-_MASKS = hasattr(signal, "pthread_sigmask")  # not on Windows
-
-
-@contextlib.contextmanager
-def _interrupts_blocked() -> Iterator[None]:
-    """SIGINT and SIGTERM held back inside, for starting a worker process.
-
-    Two holds, for two reasons. The new process inherits this thread's signal mask, so it
-    begins with both blocked, and a Ctrl-C to the process group while it starts and imports
-    cannot end it with a traceback (``_sor_worker`` unblocks them). And this process must not
-    stop half-way through handing the new one its start-up data, which the child would then
-    report as "EOFError: Ran out of input", with a traceback: a mask is per thread, and a signal
-    sent to the process is taken by any thread that leaves it unblocked (Open3D's, rerun's)
-    while Python runs its handler in the main thread regardless, so the handlers themselves are
-    swapped for a recorder here and the signals raised again, in order, on the way out."""
-    held: list[int] = []
-    previous: dict[int, Any] = {}
-    if threading.current_thread() is threading.main_thread():
-        for interrupt in _INTERRUPTS:
-            previous[interrupt] = signal.signal(interrupt, lambda got, _frame: held.append(got))
-    mask = signal.pthread_sigmask(signal.SIG_BLOCK, _INTERRUPTS) if _MASKS else None
-    try:
-        yield
-    finally:
-        if mask is not None:
-            signal.pthread_sigmask(signal.SIG_SETMASK, mask)
-        for number, handler in previous.items():
-            if handler is not None:  # None: a handler not set from Python, left as it is now
-                signal.signal(number, handler)
-        for got in dict.fromkeys(held):
-            signal.raise_signal(got)
 
 
 def _sor_worker(conn: Connection, params: SorParams) -> None:
@@ -552,7 +521,7 @@ class _SorPool:
         process = ctx.Process(
             target=_sor_worker, args=(child, self.params), daemon=True, name="rmfcli-sor"
         )
-        with _one_thread_each(), _interrupts_blocked():
+        with _one_thread_each(), interrupts_held():
             process.start()
             # Recorded before the block ends, where a Ctrl-C held back meanwhile is raised.
             self.slots.append(_Worker(process, parent))

@@ -655,17 +655,16 @@ def write_map(
         mesh: the map's mesh, when already made (clear of this spawn and these waypoints);
             default ``vmap.mesh(clear_of=[spawn, *waypoints])``.
 
-    All three are written to temporary files and renamed only once the world file, read back
-    by the world loader with its mesh, passes every check of ``load_world`` — so a world this
-    writes always loads — the world file last.
+    All three are written as one set (``rmfcli.outputs.output_set``) and renamed only once
+    the world file, read back by the world loader with its mesh, passes every check of
+    ``load_world`` — so a world this writes always loads, and a stop or a failure at any
+    moment leaves the three old files or the three new, never a new mesh beside an old world.
 
     Raises:
         WorldError: the world would not load (a waypoint beyond the limits, say).
         OutputError: a folder that does not exist or cannot be written.
     """
-    import contextlib
-
-    from rmfcli.outputs import atomic_path
+    from rmfcli.outputs import output_set
     from rmfcli.sim.mesh_io import write_mesh_file
     from rmfcli.sim.world_file import parse_world
 
@@ -678,11 +677,7 @@ def write_map(
         mesh = vmap.mesh(clear_of=np.vstack([spawn_w[None], waypoints]))
     mesh_path, points_path = map_file_names(out_yaml)
     text = world_yaml(vmap, mesh_path.name, spawn_w, waypoints, f"map-{out_yaml.stem}")
-    with contextlib.ExitStack() as stack:
-        # Entered world first, so that it is renamed last: a world never names a missing mesh.
-        yaml_tmp = stack.enter_context(atomic_path(out_yaml))
-        mesh_tmp = stack.enter_context(atomic_path(mesh_path))
-        points_tmp = stack.enter_context(atomic_path(points_path))
+    with output_set([out_yaml, mesh_path, points_path]) as (yaml_tmp, mesh_tmp, points_tmp):
         write_mesh_file(mesh_tmp, mesh.vertices, mesh.triangles)
         write_points_ply(points_tmp, vmap.point_cloud(), vmap.counts)
         yaml_tmp.write_text(text, encoding="utf-8")

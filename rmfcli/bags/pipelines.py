@@ -40,7 +40,7 @@ from rmfcli.filtering import (
     statistical_outlier_removal,
 )
 from rmfcli.geometry import transform_points
-from rmfcli.outputs import atomic_path, check_distinct
+from rmfcli.outputs import atomic_path, check_distinct, output_set
 from rmfcli.pointcloud2 import DATATYPES, decode, select_records
 from rmfcli.sources.base import Source
 
@@ -627,7 +627,8 @@ def bag_features(
             "poses_found": int(poses.valid.sum()),
             "columns": columns,
         }
-        with atomic_path(out) as tmp, atomic_path(sidecar) as tmp_side:
+        # The CSV and its metadata as one set: never a new CSV beside an old sidecar.
+        with output_set([out, sidecar]) as (tmp, tmp_side):
             _write_features_csv(
                 tmp, columns, st, feats, poses.positions, poses.quaternions, poses.valid
             )

@@ -1,6 +1,7 @@
 """What every command is built on: the ``rmfcli`` click group they register on, and the
 helpers they share — ``user_errors`` (the only place that turns the library's ``RmfError``,
-Ctrl-C and SIGTERM into one line on stderr and an exit code), ``fail``, ``output_file``.
+Ctrl-C and SIGTERM into one line on stderr and an exit code), ``fail``, ``warn``,
+``output_file``, ``output_folder``.
 
 The dependency runs one way: the command modules import this, and ``rmfcli.cli`` (the entry
 point) imports the command modules so that they register; nothing here imports a command.
@@ -31,9 +32,30 @@ class Terminated(KeyboardInterrupt):
 
 
 def fail(message: str, code: int = EXIT_USAGE) -> None:
-    """Print one line on stderr and exit with ``code``."""
+    """Print one line on stderr and exit with ``code``; the warnings held back (``warn``) go
+    unprinted: the error is the line."""
+    _held_warnings.clear()
     click.echo(f"rmfcli: error: {message}", err=True)
     sys.exit(code)
+
+
+# Warnings of the running command, held back until it has done its work (``warn``).
+_held_warnings: list[str] = []
+
+
+def warn(message: str) -> None:
+    """A warning for the user, printed as one ``rmfcli: warning:`` line on stderr — held back
+    until the command's work is done (``flush_warnings``, or the end of the command), so that
+    a warning never comes before the error it leads to: a command that fails prints its error
+    alone."""
+    _held_warnings.append(message)
+
+
+def flush_warnings() -> None:
+    """Print the warnings held back so far (the command's work is done: what it prints next is
+    its result)."""
+    while _held_warnings:
+        click.echo(f"rmfcli: warning: {_held_warnings.pop(0)}", err=True)
 
 
 def _interruption(err: BaseException) -> KeyboardInterrupt | None:
@@ -57,14 +79,26 @@ def user_errors(func: F) -> F:
 
     @functools.wraps(func)
     def wrapper(*args: Any, **kwargs: Any) -> Any:
+        import warnings
+
         from rmfcli.errors import RmfError
 
+        _held_warnings.clear()
         try:
-            return func(*args, **kwargs)
+            with warnings.catch_warnings():
+                # numpy's own RuntimeWarnings (an empty slice's mean, a 0/0) are several
+                # lines each, about a line of rmfcli's code; what they mean for the user is
+                # rmfcli's to say, in one line.
+                warnings.simplefilter("ignore", RuntimeWarning)
+                result = func(*args, **kwargs)
+            flush_warnings()
+            return result
         except RmfError as err:
             fail(str(err).splitlines()[0] if str(err) else type(err).__name__)
         except FileNotFoundError as err:
             fail(f"{err.filename or err}: no such file or directory")
+        except PermissionError as err:  # an output checked before the work, then made read-only
+            fail(f"{err.filename or err}: permission denied")
         except Terminated:
             fail("terminated (SIGTERM)", code=EXIT_TERMINATED)
         except KeyboardInterrupt:
@@ -104,8 +138,9 @@ class OneLineErrors(click.Group):
 
 def output_file(*suffixes: str) -> Callable[[click.Context, click.Parameter, Any], Any]:
     """A click callback for an output file option: checked before any work is done — the
-    suffix (when ``suffixes`` are given), that the folder it goes into exists and that it is
-    not an existing folder — so that a long run never ends by failing to write its result.
+    suffix (when ``suffixes`` are given), that the folder it goes into exists and can be
+    written in and that it is not an existing folder (``rmfcli.outputs.check_writable``) — so
+    that a long run never ends by failing to write its result.
 
     That no output overwrites an input or another output is checked by the command itself,
     once every path is known (``rmfcli.outputs.check_distinct``).
@@ -114,18 +149,33 @@ def output_file(*suffixes: str) -> Callable[[click.Context, click.Parameter, Any
     def check(ctx: click.Context, param: click.Parameter, value: Any) -> Any:
         if value is None:
             return None
+        from rmfcli.outputs import OutputError, check_writable
+
         path = Path(value)
         if suffixes and path.suffix not in suffixes:
             raise click.BadParameter(f"{path} must end in {' or '.join(suffixes)}")
-        if not (path.parent if str(path.parent) else Path(".")).is_dir():
-            raise click.BadParameter(f"{path}: folder {path.parent} does not exist")
-        if path.is_dir():
-            raise click.BadParameter(
-                f"{path} is an existing folder; remove it or choose another output"
-            )
+        try:
+            check_writable(path)
+        except OutputError as err:
+            raise click.BadParameter(str(err)) from None
         return value
 
     return check
+
+
+def output_folder(ctx: click.Context, param: click.Parameter, value: Any) -> Any:
+    """A click callback for an output folder option (made, with its parents, where missing):
+    checked before any work — not a file, not below one, in a folder that can be written in
+    (``rmfcli.outputs.check_out_folder``)."""
+    if value is None:
+        return None
+    from rmfcli.outputs import OutputError, check_out_folder
+
+    try:
+        check_out_folder(Path(value))
+    except OutputError as err:
+        raise click.BadParameter(str(err)) from None
+    return value
 
 
 @click.group(cls=OneLineErrors, context_settings={"help_option_names": ["-h", "--help"]})
@@ -142,6 +192,9 @@ __all__ = [
     "Terminated",
     "cli",
     "fail",
+    "flush_warnings",
     "output_file",
+    "output_folder",
     "user_errors",
+    "warn",
 ]

@@ -21,6 +21,7 @@ from rmfcli.commands.source_options import (
     bag_name,
     bag_or_bundled,
     poses_option,
+    reader_inputs,
     reader_options,
     source_options,
 )
@@ -91,8 +92,10 @@ def inspect_cmd(
     """
     from rmfcli.bags.pipelines import inspect_source
     from rmfcli.bags.pipelines import write_poses as write_poses_file
+    from rmfcli.outputs import check_distinct
     from rmfcli.sources import open_source
 
+    check_distinct(reader_inputs(bag, meta, poses_file), {"--write-poses": write_poses})
     with open_source(bag, source_options(meta, rate_hz, poses_file)) as src:
         info = inspect_source(src, poses_mode)
         if write_poses is not None:
@@ -258,7 +261,10 @@ def filter_cmd(
         # Clouds that were never PointCloud2 (pcap, frame files) can only go to .npz.
         suffix = name.suffix if source_kind(name) == "bag" else ".npz"
         output = Path(f"{stem}_sor{suffix}")
-    check_distinct({"BAG": name}, {"-o": output, "--record": record, "--json": json_out})
+    check_distinct(
+        reader_inputs(name, meta, poses_file),
+        {"-o": output, "--record": record, "--json": json_out},
+    )
     path = bag_or_bundled(bag)
     with (
         open_source(path, source_options(meta, rate_hz, poses_file)) as b,
@@ -353,7 +359,8 @@ def features_cmd(
     params = FeatureParams(sectors, stacks, elevation[0], elevation[1], max_range)
     sor = None if no_filter else SorParams(k=sor_k, std_ratio=sor_n, semantics=sor_semantics)
     check_distinct(
-        {"BAG": bag_name(bag)}, {"-o": output, "-o's metadata": features_sidecar(output)}
+        reader_inputs(bag_name(bag), meta, poses_file),
+        {"-o": output, "-o's metadata": features_sidecar(output)},
     )
     path = bag_or_bundled(bag)
     with (

@@ -10,7 +10,7 @@ from typing import TYPE_CHECKING, Any
 import click
 
 from rmfcli.commands import options as opt
-from rmfcli.commands.base import cli, output_file, user_errors
+from rmfcli.commands.base import cli, flush_warnings, output_file, output_folder, user_errors, warn
 from rmfcli.commands.source_options import (
     BAG_ARG,
     CLOUD_TOPIC,
@@ -20,6 +20,7 @@ from rmfcli.commands.source_options import (
     bag_name,
     bag_or_bundled,
     poses_option,
+    reader_inputs,
     reader_options,
     source_options,
 )
@@ -35,8 +36,7 @@ POLICY = click.option(
     "policy_path",
     type=opt.POLICY,
     default=None,
-    help="A policy file from `rmfcli train`, or a shipped policy by name: oa (obstacle "
-    "avoidance), tracking.",
+    help=f"A policy file from `rmfcli train`, or a shipped policy by name: {opt.SHIPPED_POLICIES}.",
 )
 CONTROLLER = click.option(
     "--controller",
@@ -180,6 +180,7 @@ MAX_WORLD_ROWS = 12
     "plot_dir",
     type=click.Path(file_okay=False, path_type=Path),
     default=None,
+    callback=output_folder,
     help="Write a top view per world with the flown trajectories into this folder.",
 )
 @CLOUD_EVERY
@@ -252,7 +253,7 @@ def evaluate(
     from rmfcli.evaluate import evaluate as run_evaluation
     from rmfcli.outputs import check_distinct
     from rmfcli.parallel import check_ray_address
-    from rmfcli.sim.world_file import bundled_worlds, load_world
+    from rmfcli.sim.world_file import bundled_worlds, load_world, world_file_meshes
 
     if ray_address is not None:
         check_ray_address(ray_address)  # before any work: an unreachable cluster fails fast
@@ -275,10 +276,15 @@ def evaluate(
         entries = [e for e in entries if e.world.name not in known]
         groups = ["world"] * len(worlds) + [e.group for e in entries]
         worlds += [e.world for e in entries]
+    _check_routes(worlds)
     # Every output, the per-world recordings and top views (evaluate.py writes
     # PLOT_DIR/WORLD.png) included, checked against the inputs and each other before flying.
     check_distinct(
-        [("--policy", policy_path), *(("--world", n) for n in names if Path(n).is_file())],
+        [
+            ("--policy", policy_path),
+            *(("--world", n) for n in names if Path(n).is_file()),
+            *(("--world's mesh", m) for n in names for m in world_file_meshes(n)),
+        ],
         [
             *(
                 ("--record", record_path_for(record_path, w.name, len(worlds) > 1))
@@ -336,6 +342,30 @@ def evaluate(
         click.echo(f"wrote {path}")
     if json_path is not None:
         click.echo(f"wrote {json_path}")
+
+
+def _check_routes(worlds: list[Any]) -> None:
+    """Refuse a world with nothing to fly — every waypoint within the goal radius of the spawn
+    (the map of a static recording) — which would otherwise be reported as a success on a
+    0.0 m path.
+
+    Raises:
+        WorldError: naming the world.
+    """
+    import numpy as np
+
+    from rmfcli.errors import WorldError
+    from rmfcli.rewards import RewardParams
+
+    radius = RewardParams().delta_r_m
+    for world in worlds:
+        away = np.linalg.norm(world.waypoint_array() - np.asarray(world.spawn), axis=1)
+        if len(away) and float(away.max()) < radius:
+            raise WorldError(
+                f"world {world.name} ({world.source or 'generated'}): every waypoint lies within "
+                f"{radius:g} m of the spawn, so there is no route to fly (a map of a static "
+                "recording?); give the world waypoints (`rmfcli map --waypoints FILE`)"
+            )
 
 
 @contextlib.contextmanager
@@ -569,17 +599,17 @@ def replay(
     shipped obstacle-avoidance policy (`--policy oa`), from any folder.
     """
     from rmfcli.outputs import check_distinct
+    from rmfcli.sim.world_file import world_file_meshes
 
     policy_path, controller = default_controller(policy_path, controller)
     check_distinct(
-        {
-            "BAG": bag_name(bag),
-            "--policy": policy_path,
-            "--waypoints": waypoint_file,
-            "--meta": meta,
-            "--poses-file": poses_file,
-            "--map": map_file,
-        },
+        [
+            *reader_inputs(bag_name(bag), meta, poses_file),
+            ("--policy", policy_path),
+            ("--waypoints", waypoint_file),
+            ("--map", map_file),
+            *(("--map's mesh", m) for m in (world_file_meshes(map_file) if map_file else [])),
+        ],
         {"--record": record_path, "--json": json_path},
     )
     if sensor is None:
@@ -650,18 +680,20 @@ def replay(
 def fly_replay(
     bag: Path | None, controller: Any, controller_name: str, settings: Any, **kwargs: Any
 ) -> dict[str, Any]:
-    """``rmfcli.replay.replay`` with the bundled flight where no BAG is given and every
-    warning printed as it comes (``replay`` and ``demo``)."""
+    """``rmfcli.replay.replay`` with the bundled flight where no BAG is given, its warnings
+    printed once it is done — none before an error it ends in (``replay`` and ``demo``)."""
     from rmfcli.replay import replay
 
-    return replay(
+    result = replay(
         bag_or_bundled(bag),
         controller,
         settings,
         controller_name=controller_name,
-        warn=lambda message: click.echo(f"rmfcli: warning: {message}", err=True),
+        warn=warn,
         **kwargs,
     )
+    flush_warnings()
+    return result
 
 
 def default_controller(

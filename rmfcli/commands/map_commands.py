@@ -8,7 +8,7 @@ from typing import Any
 import click
 
 from rmfcli.commands import options as opt
-from rmfcli.commands.base import cli, output_file, user_errors
+from rmfcli.commands.base import cli, flush_warnings, output_file, user_errors, warn
 from rmfcli.commands.source_options import (
     BAG_ARG,
     CLOUD_TOPIC,
@@ -18,6 +18,7 @@ from rmfcli.commands.source_options import (
     bag_name,
     bag_or_bundled,
     poses_option,
+    reader_inputs,
     reader_options,
     source_options,
 )
@@ -118,12 +119,7 @@ def map_cmd(
 
     mesh_path, points_path = map_file_names(output)
     check_distinct(
-        {
-            "BAG": bag_name(bag),
-            "--waypoints": waypoint_file,
-            "--meta": meta,
-            "--poses-file": poses_file,
-        },
+        [*reader_inputs(bag_name(bag), meta, poses_file), ("--waypoints", waypoint_file)],
         [
             ("-o", output),
             ("-o's mesh", mesh_path),
@@ -145,8 +141,9 @@ def map_cmd(
         use_cache=not no_cache,
         poses_mode=poses_mode,
         options=source_options(meta, rate_hz, poses_file),
-        warn=lambda message: click.echo(f"rmfcli: warning: {message}", err=True),
+        warn=warn,
     )
+    flush_warnings()
     if json_path is not None:
         from rmfcli.outputs import write_json
 
@@ -193,7 +190,15 @@ def _print_summary(s: dict[str, Any]) -> None:
     )
     world, mesh, points = s["files"]
     click.echo(f"wrote {world} (world), {mesh} (mesh), {points} (voxel centroids)")
-    click.echo(f"fly it: rmfcli evaluate --world {world}")
+    if all(w == s["spawn"] for w in s["waypoints"]):
+        # Its one waypoint is its spawn (a static sensor's): evaluate refuses it rather than
+        # report a success on a 0 m path.
+        click.echo(
+            "no route to fly: the one waypoint is the spawn (a static sensor); give waypoints "
+            "(rmfcli map --waypoints FILE) to fly it with rmfcli evaluate"
+        )
+    else:
+        click.echo(f"fly it: rmfcli evaluate --world {world}")
 
 
 __all__ = ["map_cmd"]

@@ -15,6 +15,8 @@ from typing import Any
 
 import click
 
+from rmfcli.policies import SHIPPED
+
 # Seeds: numpy's legacy seeding (stable-baselines3, gymnasium's spaces) takes 0 … 2³² − 1; a
 # run derives more seeds from its own by adding to it, so half that range is left to them.
 SEED_MAX = 2**31 - 1
@@ -73,15 +75,20 @@ class Real(click.FloatRange):
         return number
 
 
+# The shipped policies' names, as help texts list them (``rmfcli.policies.SHIPPED``).
+SHIPPED_POLICIES = ", ".join(SHIPPED)
+
+
 class PolicyPath(click.ParamType):
-    """A policy file, or the name of a shipped one (``oa``, ``tracking``: ``rmfcli.policies``)
-    → its ``Path``. An existing file of that name wins; whether the file exists and is a
-    policy is the loader's to say (``rmfcli.rl.policy_file.load_policy``)."""
+    """A policy file, or the name of a shipped one (``rmfcli.policies.SHIPPED``) → its
+    ``Path``. An existing file of that name wins (a folder does not:
+    ``rmfcli.policies.resolve_policy``); whether the file exists and is a policy is the
+    loader's to say (``rmfcli.rl.policy_file.load_policy``)."""
 
     name = "policy"
 
     def get_metavar(self, param: click.Parameter, ctx: click.Context | None = None) -> str:
-        return "FILE|oa|oa-confined|tracking"
+        return "|".join(["FILE", *SHIPPED])
 
     def convert(self, value: Any, param: click.Parameter | None, ctx: click.Context | None) -> Any:
         from rmfcli.policies import resolve_policy
@@ -241,6 +248,7 @@ __all__ = [
     "SEED",
     "SEEDS",
     "SEED_MAX",
+    "SHIPPED_POLICIES",
     "PolicyPath",
     "Real",
     "count",

@@ -16,8 +16,8 @@ from rmfcli.commands.base import cli, output_file, user_errors
     "policy_path",
     type=opt.POLICY,
     default=None,
-    help="Policy to fly: a file, or a shipped one by name [default: oa, the shipped "
-    "obstacle-avoidance policy].",
+    help=f"Policy to fly: a file, or a shipped one by name ({opt.SHIPPED_POLICIES}) "
+    "[default: oa, the shipped obstacle-avoidance policy].",
 )
 @click.option(
     "--record",

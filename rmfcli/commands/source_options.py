@@ -102,6 +102,38 @@ def reader_options(func: F) -> F:
     return func
 
 
+def reader_inputs(
+    bag: Path, meta: Path | None, poses_file: Path | None
+) -> list[tuple[str, Path | None]]:
+    """Every file reading BAG reads, named for the clash check (``rmfcli.outputs``): BAG,
+    ``--meta`` — or, without it, the metadata JSON an Ouster capture finds beside it — and
+    ``--poses-file`` (a frame folder's own ``poses.txt`` lies inside BAG, which the check
+    covers). An input that is a FIFO, a device or a socket is refused here, before any is read.
+
+    Raises:
+        InputError: BAG, ``--meta`` or ``--poses-file`` is a FIFO, a device or a socket.
+    """
+    from rmfcli.outputs import check_inputs
+
+    inputs: list[tuple[str, Path | None]] = [
+        ("BAG", bag),
+        ("--meta", meta),
+        ("--poses-file", poses_file),
+    ]
+    check_inputs(inputs)
+    if meta is None and bag.is_file():
+        import contextlib
+
+        from rmfcli.errors import RmfError
+        from rmfcli.sources.ouster import find_metadata, is_pcap
+
+        # None, or several: reading the capture says so.
+        with contextlib.suppress(RmfError):
+            if is_pcap(bag):
+                inputs.append(("BAG's metadata", find_metadata(bag, None)))
+    return inputs
+
+
 def source_options(meta: Path | None, rate_hz: float | None, poses_file: Path | None) -> Any:
     """The ``rmfcli.sources.SourceOptions`` of the parsed options."""
     from rmfcli.sources import SourceOptions

@@ -10,7 +10,7 @@ from typing import TYPE_CHECKING, Any
 import click
 
 from rmfcli.commands import options as opt
-from rmfcli.commands.base import cli, fail, user_errors
+from rmfcli.commands.base import cli, fail, output_folder, user_errors
 
 if TYPE_CHECKING:
     from rmfcli.parallel import Failure
@@ -104,12 +104,13 @@ if TYPE_CHECKING:
     "init_policy",
     type=opt.POLICY,
     default=None,
-    help="Start from this policy file's actor (or a shipped one's by name: oa, tracking).",
+    help=f"Start from this policy file's actor (or a shipped one's by name: {opt.SHIPPED_POLICIES}).",
 )
 @click.option(
     "--out",
     type=click.Path(file_okay=False, path_type=Path),
     default=None,
+    callback=output_folder,
     help="Run folder (default runs/<task>-<preset>-<time>).",
 )
 @click.option(
@@ -189,10 +190,18 @@ def train(
     import yaml
 
     from rmfcli.errors import ConfigError
+    from rmfcli.outputs import check_distinct
     from rmfcli.rl.train import resolved_config
     from rmfcli.rl.train import train as run_training
 
     task = _task(task, old_task)
+    # --init is read, the run folder's policy.pt and config.yaml written: never one file.
+    check_distinct(
+        {"--init": init_policy},
+        {}
+        if out is None
+        else {"--out's policy": out / "policy.pt", "--out's config": out / "config.yaml"},
+    )
     sweep = seeds is not None or bool(grid)
     if not sweep and (workers is not None or ray_address is not None):
         raise ConfigError("--workers and --ray train a sweep: give --seeds or --set too")
@@ -309,7 +318,11 @@ def _sweep(
                 f"success {sr['mean']:.1%} ± {sr['std']:.1%} (min {sr['min']:.0%}), collisions "
                 f"{cr['mean']:.1%} ± {cr['std']:.1%}"
             )
-    click.echo(f"summary: {out / 'sweep.md'}, {out / 'sweep.json'}; curves: {out / 'curves.png'}")
+    curves = out / "curves.png"
+    click.echo(
+        f"summary: {out / 'sweep.md'}, {out / 'sweep.json'}"
+        + (f"; curves: {curves}" if curves.is_file() else "; no learning curves (no epoch logged)")
+    )
     if summary["failed"]:
         # Not a usage error (2): the summary of the others is written; exit 1 says "not all".
         fail(f"{summary['failed']} of {summary['runs']} runs failed (see above)", code=1)
@@ -386,7 +399,15 @@ def _summary(results: list, out: Path) -> None:
                 f"{word} {r.stage}: success {ev['success_rate']:.0%}, collisions {ev['collision_rate']:.0%} "
                 f"over {ev['episodes']} episodes → {r.policy_path}"
             )
-    click.echo(f"policy: {out / 'policy.pt'}; learning curves: {out / 'curves.png'}")
+    curves = out / "curves.png"
+    click.echo(
+        f"policy: {out / 'policy.pt'}"
+        + (
+            f"; learning curves: {curves}"
+            if curves.is_file()
+            else "; no learning curves (no epoch logged)"
+        )
+    )
 
 
 @cli.group()
@@ -394,17 +415,19 @@ def policy() -> None:
     """Inspect policy files."""
 
 
-@policy.command("info")
+@policy.command(
+    "info",
+    help="Print a policy file's metadata: observation layout, features, LiDAR, training.\n\n"
+    f"PATH is a policy file, or a shipped policy's name: {opt.SHIPPED_POLICIES}.",
+)
 @click.argument("path", type=opt.POLICY)
 @click.option("--json", "as_json", is_flag=True, help="Print the metadata as JSON.")
 @user_errors
 def policy_info(path: Path, as_json: bool) -> None:
-    """Print a policy file's metadata: observation layout, features, LiDAR, training.
-
-    PATH is a policy file, or a shipped policy's name: oa, tracking.
-    """
+    from rmfcli.outputs import check_inputs
     from rmfcli.rl.policy_file import load_policy
 
+    check_inputs({"PATH": path})
     pol = load_policy(path)
     meta = pol.metadata
     if as_json:

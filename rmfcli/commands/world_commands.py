@@ -100,6 +100,7 @@ def worlds_group(ctx: click.Context) -> None:
     "plot_path",
     type=click.Path(dir_okay=False, path_type=Path),
     default=None,
+    callback=output_file(),
     help="Also save a top view of the world as this PNG.",
 )
 @click.option(
@@ -116,11 +117,19 @@ def show_cmd(world: str, plot_path: Path | None, lidar_profile: str, as_json: bo
     A bad world file is reported as one line naming the file, the line and the reason,
     and the command exits with status 2.
     """
+    from rmfcli.outputs import check_distinct
     from rmfcli.sim.lidar_profiles import get_profile
-    from rmfcli.sim.world_file import load_world
+    from rmfcli.sim.world_file import load_world, world_file_meshes
 
     profile = get_profile(lidar_profile)
     w = load_world(world)
+    check_distinct(
+        [
+            ("WORLD", Path(world) if Path(world).is_file() else None),
+            *(("WORLD's mesh", m) for m in world_file_meshes(world)),
+        ],
+        {"--plot": plot_path},
+    )
     summary = world_summary(w)
     summary["lidar_at_spawn"] = spawn_view(w, profile.name)
     if plot_path is not None:
@@ -219,23 +228,26 @@ def generate_cmd(
     doorways) and planner-like waypoints every 5–10 m (docs/worlds.md). The same KIND,
     --seed and --difficulty always give the same world; `rmfcli worlds show FILE` checks it.
     """
-    from rmfcli.outputs import check_distinct
+    from rmfcli.outputs import check_distinct, output_set
     from rmfcli.sim.generate import check_generate_args, generate
-    from rmfcli.sim.world_file import save_world
+    from rmfcli.sim.world_file import world_files, write_world
 
     check_generate_args(kind, difficulty)
     # The rock's .ply beside -o cannot be the .png of --plot: only these two can clash.
     check_distinct({}, [("-o", output), ("--plot", plot_path)])
     g = generate(kind, seed, difficulty)
-    files = save_world(
-        g.world,
-        output,
-        header=f"rmfcli worlds generate {kind} --seed {seed} --difficulty {difficulty:g}",
-    )
-    if plot_path is not None:
-        from rmfcli.sim.world_plot import plot_world
+    files = world_files(g.world, output)
+    # The world, its mesh and its plot as one set: all new, or (stopped, failed) all as before.
+    with output_set([*files, *([plot_path] if plot_path is not None else [])]) as tmps:
+        write_world(
+            g.world,
+            tmps[len(files) - 1],
+            header=f"rmfcli worlds generate {kind} --seed {seed} --difficulty {difficulty:g}",
+        )
+        if plot_path is not None:
+            from rmfcli.sim.world_plot import plot_world
 
-        plot_world(g.world, plot_path, side_view=True)
+            plot_world(g.world, tmps[-1], side_view=True)
     summary: dict[str, Any] = {
         "name": g.world.name,
         "kind": kind,

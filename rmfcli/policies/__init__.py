@@ -21,7 +21,7 @@ DEFAULT = "oa"
 
 
 def shipped_policy(name: str) -> Path:
-    """The installed file of the shipped policy ``name`` (``oa`` or ``tracking``); it may be
+    """The installed file of the shipped policy ``name`` (a key of ``SHIPPED``); it may be
     missing from a broken installation — the loader then says so."""
     if name not in SHIPPED:
         raise KeyError(f"no shipped policy {name!r}; shipped: {', '.join(SHIPPED)}")
@@ -30,9 +30,12 @@ def shipped_policy(name: str) -> Path:
 
 def resolve_policy(value: str | os.PathLike[str]) -> Path:
     """The file ``--policy VALUE`` means: an existing file as given; else a shipped policy's
-    name (``oa``, ``tracking``); else the path as given (whose absence the loader reports)."""
+    name (a key of ``SHIPPED``); else the path as given (whose absence the loader reports).
+
+    A folder is no policy file: a folder named ``oa`` in the current folder does not hide the
+    shipped ``oa`` (``./oa`` still names the folder, for the loader to refuse)."""
     path = Path(value)
-    if not path.exists() and os.fspath(value) in SHIPPED:
+    if not path.is_file() and os.fspath(value) in SHIPPED:
         return shipped_policy(os.fspath(value))
     return path
 

@@ -75,8 +75,11 @@ def read_mesh_file(path: str | os.PathLike[str], limit: int = MAX_MESH_TRIANGLES
         raise WorldError(f"{p}: not a {suffix[1:].upper()} mesh file")
     import open3d as o3d
 
+    from rmfcli.quiet import native_output_silenced
+
     o3d.utility.set_verbosity_level(o3d.utility.VerbosityLevel.Error)
-    mesh = o3d.io.read_triangle_mesh(p)
+    with native_output_silenced():  # RPly's lines on a truncated PLY: the error below says it
+        mesh = o3d.io.read_triangle_mesh(p)
     vertices = np.asarray(mesh.vertices, dtype=np.float64)
     triangles = np.asarray(mesh.triangles, dtype=np.int64)
     if not len(triangles):

@@ -517,7 +517,12 @@ def load_world_file(path: str | os.PathLike[str]) -> World:
     Raises:
         WorldError: when the file is missing, unreadable or invalid (file, line, reason).
     """
+    from rmfcli.outputs import special_kind
+
     p = Path(path)
+    kind = special_kind(p)
+    if kind is not None:  # reading one would block, or never end
+        raise WorldError(f"{p} is {kind}, not a world file")
     try:
         text = p.read_text(encoding="utf-8")
     except FileNotFoundError as err:
@@ -525,6 +530,27 @@ def load_world_file(path: str | os.PathLike[str]) -> World:
     except (OSError, UnicodeDecodeError) as err:
         raise WorldError(f"{p}: cannot read the world file: {err}") from err
     return parse_world(text, source=str(p), base_dir=p.parent)
+
+
+def world_file_meshes(path: str | os.PathLike[str]) -> list[Path]:
+    """The mesh files the world file at ``path`` names (``meshes: - file:``), where they lie:
+    inputs of a command that reads the world, for its clash check. Nothing for a bundled
+    world's name, or a file that is not a world file (the loader says what is wrong)."""
+    p = Path(path)
+    if not p.is_file():
+        return []
+    try:  # the loader's own YAML rules: no alias multiplies an entry
+        doc = yaml.load(p.read_text(encoding="utf-8"), Loader=_WorldLoader)
+    except (OSError, UnicodeDecodeError, RecursionError, *_CONSTRUCT_ERRORS):
+        return []
+    meshes = doc.get("meshes") if isinstance(doc, dict) else None
+    if not isinstance(meshes, list):
+        return []
+    return [
+        p.parent / m["file"]
+        for m in meshes
+        if isinstance(m, dict) and isinstance(m.get("file"), str)
+    ]
 
 
 def _bundled_dir() -> Any:
@@ -669,23 +695,36 @@ def mesh_file_names(world: World, path: str | os.PathLike[str]) -> list[str]:
     return [f"{stem}.ply"] if n == 1 else [f"{stem}.mesh-{i}.ply" for i in range(n)]
 
 
+def world_files(world: World, path: str | os.PathLike[str]) -> list[Path]:
+    """Every file ``save_world`` writes for ``world`` at ``path``: its meshes, then the world
+    file."""
+    p = Path(path)
+    return [*(p.parent / name for name in mesh_file_names(world, p)), p]
+
+
+def write_world(world: World, path: str | os.PathLike[str], header: str = "") -> list[Path]:
+    """Write ``world`` to ``path`` and its meshes as binary PLY files beside it, in place (no
+    temporary files: for a path ``rmfcli.outputs.output_set`` gave); returns ``world_files``."""
+    files = world_files(world, path)
+    meshes = [o for o in world.obstacles if isinstance(o, MeshSolid)]
+    for file, mesh in zip(files, meshes, strict=False):
+        write_mesh_file(file, mesh.vertices, mesh.triangles)
+    names = [f.name for f in files[:-1]]
+    files[-1].write_text(
+        format_world_yaml(world_document(world, names if meshes else None), header=header),
+        encoding="utf-8",
+    )
+    return files
+
+
 def save_world(world: World, path: str | os.PathLike[str], header: str = "") -> list[Path]:
     """Write ``world`` to ``path`` and its meshes as binary PLY files beside it; returns every
-    file written. Each goes through a temporary file, so a failure leaves no half file."""
-    p = Path(path)
-    names = mesh_file_names(world, p)
-    meshes = [o for o in world.obstacles if isinstance(o, MeshSolid)]
-    written = []
-    for name, mesh in zip(names, meshes, strict=True):
-        write_mesh_file(p.parent / name, mesh.vertices, mesh.triangles)
-        written.append(p.parent / name)
-    tmp = p.with_name(p.name + ".tmp")
-    try:
-        tmp.write_text(
-            format_world_yaml(world_document(world, names if meshes else None), header=header),
-            encoding="utf-8",
-        )
-        tmp.replace(p)
-    finally:
-        tmp.unlink(missing_ok=True)
-    return [*written, p]
+    file written. They are written as one set (``rmfcli.outputs.output_set``): a failure or a
+    stop at any moment leaves all the old files or all the new, never a new mesh beside an old
+    world file, and no half file."""
+    from rmfcli.outputs import output_set
+
+    files = world_files(world, path)
+    with output_set(files) as tmps:
+        write_world(world, tmps[-1], header)
+    return files
