@@ -21,6 +21,37 @@ unknown world, topic or profile, a policy trained on other features, an output t
 overwrite an input or another output. Outputs are written to a temporary file and renamed, so a
 failed or stopped command (Ctrl-C: exit 130; SIGTERM: exit 143) never leaves half a file behind.
 
+## Bad input
+
+What every command checks before any work (`rmfcli/outputs.py`, `rmfcli/commands/base.py`):
+
+- **Every input is an input.** No output may be, or lie inside, a file the command reads: BAG,
+  `--meta` (or, without it, the metadata JSON an Ouster capture finds beside it),
+  `--poses-file`, `--waypoints`, `--policy` / `--init`, `--world` / `--map` and the mesh files
+  a world file names; nor may two outputs be one file — derived names included (`features`'
+  `OUT.csv.json`, `map`'s `OUT.ply` and `OUT.points.ply`, a world's mesh beside its YAML,
+  `train --out`'s `policy.pt`).
+- **An unwritable output is one line.** Every output option (`-o`, `--out`, `--plot`,
+  `--json`, `--record`, `--write-poses`, `--markdown`) is refused at once when its folder is
+  missing, is a file or cannot be written in, or when it names an existing folder (an output
+  folder such as `train --out` or `evaluate --plot` may not be, or lie below, a file).
+- **Outputs as one set.** Files that belong together — a world file, its mesh and the `--plot`
+  of `worlds generate`; `map`'s three files; `features`' CSV and its sidecar — are written
+  beside their targets and renamed together, with Ctrl-C and SIGTERM held back for the
+  moment it takes: a failure or a stop leaves all the old files or all the new, never a new
+  mesh beside an old world file.
+- **No special files.** A FIFO, a device or a socket given as an input is refused at once
+  (reading one would block, or never end).
+- **One line means one line.** Warnings (`rmfcli: warning: …`) are printed once the work is
+  done, and not at all when the command ends in an error: the error is the line. numpy's own
+  `RuntimeWarning`s and Open3D's prints (`RPly: …`, `[Open3D WARNING]`) are kept off the
+  terminal.
+- **Shipped policies by name.** `--policy NAME` takes a file, or one of the shipped policies
+  (`rmfcli/policies/__init__.py`'s `SHIPPED`, listed in every `--help`); a folder of that name
+  in the current folder does not hide the shipped policy (`./NAME` names the folder).
+- **Nothing to fly is no success.** `evaluate` refuses a world whose every waypoint lies within
+  the goal radius of its spawn (the map of a static recording) rather than report it flown.
+
 ## Limits of the numeric options
 
 Every number an option takes is checked before any work (`rmfcli/commands/options.py`): NaN and
