@@ -434,7 +434,7 @@ def test_a_fifo_as_any_input_is_refused_at_once(tmp_path: Path) -> None:
         "--waypoints": (["replay", str(bag), *pf, "--waypoints", "f.txt"], "is a FIFO"),
         "--world": (["evaluate", *pf, "--world", "f.yaml"], "f.yaml is a FIFO"),
         "worlds show": (["worlds", "show", "f.yaml"], "f.yaml is a FIFO"),
-        "a world's mesh": (["worlds", "show", "m.yaml"], "f.ply"),
+        "a world's mesh": (["worlds", "show", "m.yaml"], "f.ply is a FIFO"),
         "--policy": (["evaluate", "--policy", "f.pt", "--world", "straight"], "is a FIFO"),
         "policy info": (["policy", "info", "f.pt"], "PATH f.pt is a FIFO"),
         "train --init": (["train", "--init", "f.pt", "--steps", "10", "--out", "r"], "FIFO"),

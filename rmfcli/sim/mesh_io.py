@@ -66,7 +66,10 @@ def read_mesh_file(path: str | os.PathLike[str], limit: int = MAX_MESH_TRIANGLES
             f"{p}: unknown mesh file type {p.suffix!r}; meshes are {', '.join(MESH_SUFFIXES)}"
         )
     if not p.is_file():
-        raise WorldError(f"{p}: no such mesh file")
+        from rmfcli.outputs import special_kind
+
+        kind = special_kind(p)
+        raise WorldError(f"{p} is {kind}, not a mesh file" if kind else f"{p}: no such mesh file")
     try:
         ok = _looks_like(p, suffix)
     except OSError as err:
