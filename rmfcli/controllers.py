@@ -18,23 +18,12 @@ tilt only and the repulsion is applied in {w} as is.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
 import numpy.typing as npt
 
-from rmfcli.features import FeatureParams
-
-
-def bin_directions(params: FeatureParams) -> npt.NDArray[np.float64]:
-    """(N·K, 3) unit vectors through the centre of each ``s_pc`` bin, {b}, sector-major."""
-    az = (np.arange(params.sectors) + 0.5) * (2.0 * math.pi / params.sectors)
-    width = (params.elevation_max_deg - params.elevation_min_deg) / params.stacks
-    el = np.radians(params.elevation_max_deg - (np.arange(params.stacks) + 0.5) * width)
-    azg, elg = np.meshgrid(az, el, indexing="ij")
-    d = np.stack([np.cos(elg) * np.cos(azg), np.cos(elg) * np.sin(azg), np.sin(elg)], axis=-1)
-    return d.reshape(-1, 3)
+from rmfcli.features import FeatureParams, bin_directions
 
 
 @dataclass(frozen=True)

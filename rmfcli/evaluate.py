@@ -25,6 +25,7 @@ import numpy as np
 from rmfcli.errors import ConfigError, PolicyError
 from rmfcli.features import FeatureParams
 from rmfcli.flight import Controller, FlightResult, fly_episode
+from rmfcli.layer.settings import LayerSettings, PilotLimits
 from rmfcli.sim.lidar import LidarNoise
 from rmfcli.sim.waypoints import DEFAULT_CLEARANCE_M, collision_free_waypoints
 from rmfcli.sim.world import World
@@ -52,7 +53,27 @@ class ControllerSpec:
     lidar_profile: str = "os1-64"
     decision_hz: int = 10
     privileged: bool = False
-    safety_filter: dict[str, float] | None = None
+    layer: LayerSettings | None = None
+    policy_path: Path | None = None
+    variant: str | None = None
+
+    @property
+    def layer_dict(self) -> dict[str, Any] | None:
+        """The resolved layer settings as reports write them (None: flown bare)."""
+        return self.layer.to_dict() if self.layer is not None else None
+
+    def provenance(self, seed: int | None, lidar_noise: dict[str, Any] | None) -> dict[str, Any]:
+        """The report's ``provenance`` block for flights of this spec (``rmfcli.provenance``)."""
+        from rmfcli.provenance import provenance
+
+        return provenance(
+            policy=self.policy_path,
+            layer=self.layer_dict,
+            seed=seed,
+            lidar_noise=lidar_noise,
+            controller=self.name,
+            variant=self.variant,
+        )
 
 
 # ``--safety-filter``: as the policy file says (baselines: none), always, never.
@@ -69,6 +90,8 @@ def controller_spec(
     tasks: Sequence[str] = ("oa",),
     feature_overrides: dict[str, Any] | None = None,
     safety_filter: str = "auto",
+    safety_set: Sequence[str] = (),
+    sensor_elevation_max_deg: float | None = None,
 ) -> ControllerSpec:
     """The controller of ``--policy FILE`` or ``--controller NAME`` (``controllers.BASELINES``).
 
@@ -79,12 +102,17 @@ def controller_spec(
     on it. ``safety_filter`` (``SAFETY_MODES``) puts the controller behind the LiDAR safety
     filter (``rmfcli.safety``): ``auto`` as the policy file says (a policy that learned behind
     it flies behind it; a baseline flies bare, as designed), ``on`` with the policy's settings
-    or the defaults, ``off`` never.
+    or the defaults, ``off`` never. ``safety_set`` (``--safety-set KEY=VALUE``) changes
+    settings of that layer for this run (``LayerSettings.with_overrides``).
+    ``sensor_elevation_max_deg``: the upper edge of the sensor's vertical field, degrees, where
+    the sensor is not the policy's own (a recording); a policy bundle flies the variant for it
+    (``rmfcli.rl.policy_file.choose_variant``).
 
     Raises:
         PolicyError: a missing or foreign policy file, a policy of a task not in ``tasks``, a
             policy trained on other features than the overrides ask for.
-        ConfigError: both or neither given; an unknown safety mode.
+        ConfigError: both or neither given; an unknown safety mode; a bad ``safety_set``,
+            or one given with the layer off.
     """
     from rmfcli.controllers import BASELINES, PotentialFieldController, baseline_gains
 
@@ -104,13 +132,16 @@ def controller_spec(
             raise ConfigError(f"unknown controller {name!r}; known: {', '.join(BASELINES)}")
         features = replace(FeatureParams(), **(feature_overrides or {}))
         make = functools.partial(PotentialFieldController, features, baseline_gains(name))
-        safety: dict[str, float] | None = {} if safety_filter == "on" else None
+        layer = _layer(None, safety_filter, safety_set)
         return ControllerSpec(
-            name, _behind_filter(make, features, safety), features=features, safety_filter=safety
+            name,
+            _behind_layer(make, features, layer, PilotLimits()),
+            features=features,
+            layer=layer,
         )
-    from rmfcli.rl.policy_file import load_policy
+    from rmfcli.rl.policy_file import choose_variant, layer_of, load_policy
 
-    policy = load_policy(policy_path)
+    policy = choose_variant(load_policy(policy_path), sensor_elevation_max_deg)
     if policy.task not in tasks:
         raise PolicyError(
             f"{policy_path}: a {policy.task} policy; this command flies "
@@ -125,33 +156,52 @@ def controller_spec(
             f"{policy_path}: actions scaled by {meta['action_scale_mps2']} m/s², but the "
             "simulator's a_max is 1 m/s²"
         )
-    trained_behind = meta.get("safety_filter")
-    safety = {
-        "auto": trained_behind,
-        "on": trained_behind if trained_behind is not None else {},
-        "off": None,
-    }[safety_filter]
+    layer = _layer(layer_of(meta, str(policy_path)), safety_filter, safety_set)
     return ControllerSpec(
         name=str(policy_path),
-        make=_behind_filter(lambda: policy, policy.features, safety),
+        make=_behind_layer(lambda: policy, policy.features, layer, PilotLimits.of_policy(meta)),
         task=cast("Task", policy.task),
         features=policy.features,
         lidar_profile=str(meta.get("lidar_profile", "os1-64")),
         decision_hz=int(meta.get("decision_hz", 10)),
-        safety_filter=safety,
+        layer=layer,
+        policy_path=Path(policy_path),
+        variant=policy.variant,
     )
 
 
-def _behind_filter(
-    make: Callable[[], Controller], features: FeatureParams, safety: dict[str, float] | None
-) -> Callable[[], Controller]:
-    """``make``, or a maker of its controller behind the safety filter of ``safety``."""
-    if safety is None:
-        return make
-    from rmfcli.safety import FilteredController, SafetyFilter, SafetyParams
+def _layer(
+    pinned: LayerSettings | None, mode: str, safety_set: Sequence[str]
+) -> LayerSettings | None:
+    """The layer a controller flies behind: ``auto`` the pinned one (a baseline has none),
+    ``on`` the pinned one or today's defaults, ``off`` none; ``safety_set`` over it."""
+    layer = {
+        "auto": pinned,
+        "on": pinned if pinned is not None else LayerSettings(),
+        "off": None,
+    }[mode]
+    if safety_set:
+        if layer is None:
+            raise ConfigError(
+                "--safety-set changes the safety layer, but this controller flies without one "
+                "(add --safety-filter on)"
+            )
+        layer = layer.with_overrides(safety_set)
+    return layer
 
-    params = SafetyParams.from_dict(safety)
-    return lambda: FilteredController(make(), SafetyFilter(features, params))
+
+def _behind_layer(
+    make: Callable[[], Controller],
+    features: FeatureParams,
+    layer: LayerSettings | None,
+    limits: PilotLimits,
+) -> Callable[[], Controller]:
+    """``make``, or a maker of its controller behind ``layer`` (``rmfcli.layer.pilot``)."""
+    if layer is None:
+        return make
+    from rmfcli.layer.pilot import FilteredController
+
+    return lambda: FilteredController(make(), features, layer, limits)
 
 
 def _no_controller() -> Controller:
@@ -234,6 +284,8 @@ class ControllerSource:
         baseline: the ``--controller`` name; None for a policy.
         tasks: the policy tasks the command accepts (``controller_spec``).
         safety_filter: ``controller_spec``'s mode (``SAFETY_MODES``).
+        safety_set: ``controller_spec``'s layer overrides.
+        sensor_elevation_max_deg: ``controller_spec``'s (a bundle's variant).
         factory: instead of the above, a picklable function making the spec (tests).
     """
 
@@ -242,6 +294,8 @@ class ControllerSource:
     baseline: str | None = None
     tasks: tuple[str, ...] = TASKS
     safety_filter: str = "auto"
+    safety_set: tuple[str, ...] = ()
+    sensor_elevation_max_deg: float | None = None
     factory: Callable[[], ControllerSpec] | None = None
 
     @classmethod
@@ -251,12 +305,14 @@ class ControllerSource:
         baseline: str | None,
         tasks: Sequence[str] = TASKS,
         safety_filter: str = "auto",
+        safety_set: Sequence[str] = (),
     ) -> ControllerSource:
-        """The source of ``controller_spec(policy_path, baseline, tasks, safety_filter=…)``."""
+        """The source of ``controller_spec(policy_path, baseline, tasks, safety_filter=…,
+        safety_set=…)``."""
         if policy_path is not None:
             data = Path(policy_path).read_bytes()
-            return cls(str(policy_path), data, None, tuple(tasks), safety_filter)
-        return cls(str(baseline), None, baseline, tuple(tasks), safety_filter)
+            return cls(str(policy_path), data, None, tuple(tasks), safety_filter, tuple(safety_set))
+        return cls(str(baseline), None, baseline, tuple(tasks), safety_filter, tuple(safety_set))
 
     def spec(self) -> ControllerSpec:
         """The spec, built once per process (loading a policy takes a trial forward pass)."""
@@ -269,7 +325,11 @@ def _built_spec(source: ControllerSource) -> ControllerSpec:
         return source.factory()
     if source.policy is None:
         return controller_spec(
-            None, source.baseline, tasks=source.tasks, safety_filter=source.safety_filter
+            None,
+            source.baseline,
+            tasks=source.tasks,
+            safety_filter=source.safety_filter,
+            safety_set=source.safety_set,
         )
     import tempfile
 
@@ -277,8 +337,16 @@ def _built_spec(source: ControllerSource) -> ControllerSpec:
     with tempfile.TemporaryDirectory(prefix="rmfcli-policy-") as folder:
         path = Path(folder) / "policy.pt"
         path.write_bytes(source.policy)
-        spec = controller_spec(path, None, tasks=source.tasks, safety_filter=source.safety_filter)
-    return replace(spec, name=source.name)
+        spec = controller_spec(
+            path,
+            None,
+            tasks=source.tasks,
+            safety_filter=source.safety_filter,
+            safety_set=source.safety_set,
+            sensor_elevation_max_deg=source.sensor_elevation_max_deg,
+        )
+    # The report names the file given and its bytes, not the private copy.
+    return replace(spec, name=source.name, policy_path=Path(source.name))
 
 
 @dataclass(frozen=True)
@@ -492,7 +560,8 @@ def evaluate(
         "lidar_noise": noise.to_dict(),
         "features": spec.features.to_dict(),
         "lidar_profile": spec.lidar_profile,
-        "safety_filter": spec.safety_filter,
+        "safety_layer": spec.layer_dict,
+        "provenance": spec.provenance(seed, noise.to_dict()),
         "worlds": {},
         "recordings": [],
         "plots": [],

@@ -219,3 +219,52 @@ def tracking_error(
     uu = float(u @ u)
     foot = w2 if uu < 1e-12 else w1 + u * (float((p - w1) @ u) / uu)
     return float(np.linalg.norm(foot - p))
+
+
+def bin_directions(params: FeatureParams) -> npt.NDArray[np.float64]:
+    """(N·K, 3) unit vectors through the centre of each ``s_pc`` bin, {b}, sector-major."""
+    az = (np.arange(params.sectors) + 0.5) * (2.0 * math.pi / params.sectors)
+    width = (params.elevation_max_deg - params.elevation_min_deg) / params.stacks
+    el = np.radians(params.elevation_max_deg - (np.arange(params.stacks) + 0.5) * width)
+    azg, elg = np.meshgrid(az, el, indexing="ij")
+    d = np.stack([np.cos(elg) * np.cos(azg), np.cos(elg) * np.sin(azg), np.sin(elg)], axis=-1)
+    return d.reshape(-1, 3)
+
+
+class BinGeometry:
+    """Each bin's centre and edges in azimuth and elevation, radians, and its neighbours
+    across each edge (−1 where there is none): (N·K, 3) angles [centre, lower edge, upper
+    edge] and (N·K, 2) neighbours [across the lower, across the upper] per axis."""
+
+    def __init__(self, features: FeatureParams) -> None:
+        n_s, n_k = features.sectors, features.stacks
+        step = 2.0 * np.pi / n_s
+        width = np.radians(features.elevation_max_deg - features.elevation_min_deg) / n_k
+        top = np.radians(features.elevation_max_deg)
+        s, k = np.divmod(np.arange(n_s * n_k), n_k)  # sector-major, stack 0 the highest
+        self.stack, self.stacks = k, n_k
+        self.top_rad = float(top)
+        self.bottom_rad = float(np.radians(features.elevation_min_deg))
+        self.azimuth = np.stack([(s + 0.5) * step, s * step, (s + 1) * step], axis=1)
+        el_upper = top - k * width
+        self.elevation = np.stack([el_upper - 0.5 * width, el_upper - width, el_upper], axis=1)
+        # With fewer than three sectors a sector's two neighbours are one and the same.
+        ring = n_s >= 3
+        self.az_neighbours = np.stack(
+            [
+                np.where(ring, ((s - 1) % n_s) * n_k + k, -1),
+                np.where(ring, ((s + 1) % n_s) * n_k + k, -1),
+            ],
+            axis=1,
+        )
+        self.el_neighbours = np.stack(
+            [np.where(k < n_k - 1, s * n_k + k + 1, -1), np.where(k > 0, s * n_k + k - 1, -1)],
+            axis=1,
+        )
+        # An outer stack's bin, its inner neighbour, and the edges where each one's minimum
+        # lies for a surface that comes nearer outwards: the band's edge, the shared edge.
+        outer = (k == 0) | (k == n_k - 1) if n_k >= 2 else np.zeros(len(k), dtype=bool)
+        self.outer = outer
+        self.inner = np.where(k == 0, self.el_neighbours[:, 0], self.el_neighbours[:, 1])
+        self.outer_edge = np.where(k == 0, self.elevation[:, 2], self.elevation[:, 1])
+        self.shared_edge = np.where(k == 0, self.elevation[:, 1], self.elevation[:, 2])

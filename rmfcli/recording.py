@@ -320,3 +320,24 @@ def _cut_at(path: FloatArray, last_position: FloatArray) -> FloatArray:
     the robot; the part past the last scan has no LiDAR data to fly against)."""
     cut = int(np.argmin(np.linalg.norm(path - last_position, axis=1)))
     return path[: max(cut + 1, 2)]
+
+
+def recorded_elevation_max_deg(recording: Recording, scans: int = 8) -> float | None:
+    """The upper edge of the recorded sensor's vertical field, degrees above its xy-plane:
+    the 99th percentile of the points' elevation over up to ``scans`` scans spread over the
+    recording (a percentile, so that a few mist returns do not widen it); None without a
+    point. What a policy bundle chooses its variant by (``choose_variant``)."""
+    counts = recording.point_counts
+    full = np.flatnonzero(counts > 0)
+    if len(full) == 0:
+        return None
+    picks = full[np.linspace(0, len(full) - 1, min(scans, len(full))).round().astype(int)]
+    elevations = []
+    for i in sorted(set(int(k) for k in picks)):
+        pts = np.asarray(recording.clouds[i], dtype=np.float64)[:, :3]
+        pts = pts[np.isfinite(pts).all(axis=1)]
+        if len(pts):
+            elevations.append(np.degrees(np.arctan2(pts[:, 2], np.hypot(pts[:, 0], pts[:, 1]))))
+    if not elevations:
+        return None
+    return round(float(np.percentile(np.concatenate(elevations), 99.0)), 2)

@@ -53,7 +53,7 @@ from rmfcli.features import FeatureParams, pointcloud_features
 from rmfcli.filtering import SorParams
 from rmfcli.polyline import length_m
 from rmfcli.polyline import waypoints_along as _waypoints_along
-from rmfcli.recording import Recording, load_recording
+from rmfcli.recording import Recording, load_recording, recorded_elevation_max_deg
 from rmfcli.sim.env import EnvConfig, RmfEnv
 from rmfcli.sim.sensors import Reading, SimulatedLidar
 from rmfcli.sim.world import World
@@ -585,9 +585,16 @@ def replay(
     cloud_every: int | None = None,
     use_cache: bool = True,
     warn: Callable[[str], None] | None = None,
+    choose_controller: Callable[[float | None], tuple[Any, str, dict[str, Any]]] | None = None,
 ) -> dict[str, Any]:
     """Load a recording, fly it, write the rerun recording and the JSON report; return the
     report (``run_replay``).
+
+    ``choose_controller(sensor_elevation_max_deg)``, where given, makes the controller once
+    the recording is read — (controller, name, provenance) — from the recorded sensor's
+    vertical field (``recorded_elevation_max_deg``; None in ``map`` mode, whose simulated
+    LiDAR is the policy's own): a policy bundle's variant is chosen by it. The report then
+    carries that provenance and the field measured.
 
     ``topics`` are the cloud, pose and path topic overrides. ``warn`` hears each warning as
     soon as it is known: the recording's before the flight, the replay's after it. Outputs
@@ -611,6 +618,12 @@ def replay(
     )
     try:
         before = replay_warnings(recording)
+        provenance: dict[str, Any] | None = None
+        elevation: float | None = None
+        if choose_controller is not None:
+            if settings.sensor == "scans":
+                elevation = recorded_elevation_max_deg(recording)
+            controller, controller_name, provenance = choose_controller(elevation)
         for warning in before:
             warn(warning)
         masks = SorMasks.of(recording, settings.sor, cached=use_cache)
@@ -635,6 +648,9 @@ def replay(
         masks.save()
     finally:
         recording.close()
+    if provenance is not None:
+        report["sensor_elevation_max_deg"] = elevation
+        report["provenance"] = provenance
     if json_path is not None:
         write_json(json_path, finite(report))
     for warning in report["warnings"][len(before) :]:

@@ -3,7 +3,7 @@
     python scripts/safety_filter_study.py POLICY OUT.json WORLDS|all '{"stop_distance_m": 0.4}'
 
 WORLDS is a comma-separated list of confined-suite world names (``tunnel-1000004-d0.5``) or
-``all``; the settings are ``rmfcli.safety.SafetyParams`` fields as JSON (``{}``: the defaults).
+``all``; the settings are ``rmfcli.layer.filter.SafetyParams`` fields as JSON (``{}``: the defaults).
 EPISODES and SEED in the environment set the episodes per world (default 1) and the first
 seed (default 7). This is how results/safety-filter-study.json was measured (docs/training.md).
 """
@@ -17,8 +17,10 @@ import time
 from pathlib import Path
 
 from rmfcli.evaluate import ControllerSpec, evaluate
+from rmfcli.layer.filter import SafetyParams
+from rmfcli.layer.pilot import FilteredController
+from rmfcli.layer.settings import LayerSettings
 from rmfcli.rl.policy_file import load_policy
-from rmfcli.safety import FilteredController, SafetyFilter, SafetyParams
 from rmfcli.suites import suite_worlds
 
 
@@ -28,10 +30,10 @@ def main(policy_path: str, out: str, subset: str, settings: str) -> None:
         wanted = set(subset.split(","))
         worlds = [w for w in worlds if w.world.name in wanted]
     policy = load_policy(policy_path)
-    params = SafetyParams.from_dict(json.loads(settings))
+    layer = LayerSettings(filter=SafetyParams.from_dict(json.loads(settings)))
     spec = ControllerSpec(
         name=f"{policy_path} behind the safety filter",
-        make=lambda: FilteredController(policy, SafetyFilter(policy.features, params)),
+        make=lambda: FilteredController(policy, policy.features, layer),
         features=policy.features,
     )
     t0 = time.perf_counter()
@@ -43,7 +45,7 @@ def main(policy_path: str, out: str, subset: str, settings: str) -> None:
         groups=[w.group for w in worlds],
     )
     report["wall_s"] = time.perf_counter() - t0
-    report["filter"] = params.to_dict()
+    report["filter"] = layer.filter.to_dict()
     Path(out).write_text(json.dumps(report, indent=1))
     o = report["overall"]
     print(f"{out}: {o['successes']}/{o['episodes']} reached, {o['collisions']} collisions")

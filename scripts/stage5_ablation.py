@@ -74,16 +74,17 @@ def main() -> None:
         policy = out / "policy.pt"
     # Every variant on the same held-out legs of the full stage 5 (noise and randomisation on),
     # whatever it was trained with: ``stage-5/eval.json`` is each variant's own environment.
+    from rmfcli.layer.pilot import FilteredController
+    from rmfcli.layer.settings import LayerSettings
     from rmfcli.outputs import write_json
     from rmfcli.rl.evaluation import evaluate as stage_evaluate
     from rmfcli.rl.factory import env_config
     from rmfcli.rl.policy_file import load_policy
-    from rmfcli.safety import FilteredController, SafetyFilter, SafetyParams
 
     # Every variant flies behind the same filter and detour (today's defaults), as the shipped
     # policy does: the variants differ in their training only.
     actor = load_policy(policy)
-    flown = FilteredController(actor, SafetyFilter(actor.features, SafetyParams()))
+    flown = FilteredController(actor, actor.features, LayerSettings())
     full = preset_config("default", "oa", (5,))
     heldout = stage_evaluate(flown, env_config(full, 5), args.eval_episodes)
     write_json(out / "heldout.json", heldout)

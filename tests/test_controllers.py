@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from rmfcli.controllers import PotentialFieldController, bin_directions
-from rmfcli.features import FeatureParams
+from rmfcli.controllers import PotentialFieldController
+from rmfcli.features import FeatureParams, bin_directions
 from rmfcli.flight import fly_episode
 from rmfcli.sim.env import RmfEnv
 

@@ -5,10 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from rmfcli.controllers import bin_directions
-from rmfcli.detour import Detour, DetourParams
 from rmfcli.errors import ConfigError
-from rmfcli.features import FeatureParams
+from rmfcli.features import FeatureParams, bin_directions
+from rmfcli.layer.detour import Detour, DetourParams
 
 FEATURES = FeatureParams()
 DIRECTIONS = bin_directions(FEATURES)
@@ -37,7 +36,7 @@ def test_held_still_it_turns_to_the_open_bin_nearest_the_goal_then_returns() -> 
     d = Detour(FEATURES, params)
     error = np.array([5.0, 0.3, 0.0])  # the goal ahead, a little to the left (+y)
     stuck = observation(error, (0, 7))  # rock across azimuth −45°…45°
-    seen = [d(stuck) for _ in range(int(params.stall_s / params.decision_period_s) + 1)]
+    seen = [d(stuck) for _ in range(int(params.stall_s / 0.1) + 1)]
     assert d.detours == 1 and d.active
     np.testing.assert_array_equal(seen[0], stuck)  # nothing changes before the stall time
     offset = seen[-1][:3].astype(np.float64)
@@ -57,7 +56,7 @@ def test_held_still_it_turns_to_the_open_bin_nearest_the_goal_then_returns() -> 
 def test_a_later_detour_keeps_the_first_ones_side() -> None:
     params = DetourParams()
     d = Detour(FEATURES, params)
-    stall = int(params.stall_s / params.decision_period_s) + 1
+    stall = int(params.stall_s / 0.1) + 1
     left = observation(np.array([5.0, 0.3, 0.0]), (0, 7))
     for _ in range(stall):
         first = d(left)
@@ -78,7 +77,7 @@ def test_a_new_waypoint_forgets_the_stall() -> None:
     params = DetourParams()
     d = Detour(FEATURES, params)
     stuck = observation(np.array([5.0, 0.0, 0.0]), (0, 7))
-    for _ in range(int(params.stall_s / params.decision_period_s) - 2):
+    for _ in range(int(params.stall_s / 0.1) - 2):
         d(stuck)
     nxt = observation(np.array([9.0, 0.0, 0.0]), (0, 7))  # the waypoint was reached
     for _ in range(5):
@@ -96,16 +95,21 @@ def test_no_open_bin_no_detour() -> None:
 
 @pytest.mark.parametrize(
     "bad",
-    [{"stall_s": 0.0}, {"free_m": float("nan")}, {"stop_m": True}, {"free_m": 0.4}],
+    [{"stall_s": 0.0}, {"free_m": float("nan")}, {"grace_s": True}],
 )
 def test_bad_settings_are_refused(bad: dict[str, float]) -> None:
     with pytest.raises(ConfigError, match="detour"):
         DetourParams(**bad)
 
 
+def test_a_detour_shallower_than_the_filters_stop_is_refused() -> None:
+    with pytest.raises(ConfigError, match="stop distance"):
+        Detour(FEATURES, DetourParams(free_m=0.4), stop_m=0.5)
+
+
 def _stall(d: Detour, obs: np.ndarray) -> np.ndarray:
     params = d.params
-    for _ in range(int(params.stall_s / params.decision_period_s) + 1):
+    for _ in range(int(params.stall_s / d.decision_period_s) + 1):
         seen = d(obs)
     return seen
 

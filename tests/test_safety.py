@@ -13,11 +13,12 @@ import torch
 from policy_fixtures import oa_metadata
 from scipy.optimize import minimize
 
-from rmfcli.controllers import bin_directions
 from rmfcli.errors import ConfigError
-from rmfcli.features import FeatureParams
+from rmfcli.features import FeatureParams, bin_directions
 from rmfcli.flight import Controller
-from rmfcli.safety import FilteredController, SafetyFilter, SafetyParams
+from rmfcli.layer.filter import SafetyFilter, SafetyParams
+from rmfcli.layer.pilot import FilteredController
+from rmfcli.layer.settings import LayerSettings
 
 FEATURES = FeatureParams()
 
@@ -167,7 +168,7 @@ def test_the_filter_keeps_a_field_off_a_wall_it_would_hit() -> None:
     results = {}
     controllers: dict[str, Controller] = {
         "bare": GoalSeekingController(),
-        "filtered": FilteredController(GoalSeekingController(), SafetyFilter(FEATURES)),
+        "filtered": FilteredController(GoalSeekingController(), FEATURES, LayerSettings()),
     }
     for name, controller in controllers.items():
         env = RmfEnv(world=world, spawn_jitter_m=0.0, episode_s=20.0)
@@ -193,18 +194,18 @@ def test_a_policy_trained_behind_the_filter_flies_behind_it(tmp_path: Path) -> N
     )
     wall = observation((0.5, 0.0, 0.0), {0 * FEATURES.stacks + 1: 0.7})
     auto = controller_spec(path, None)
-    assert auto.safety_filter == {"stop_distance_m": 0.6}
+    assert auto.layer is not None and auto.layer.filter.stop_distance_m == 0.6
     assert auto.make()(wall)[0] < 0.0  # braking, not the network's full throttle
     off = controller_spec(path, None, safety_filter="off")
-    assert off.safety_filter is None
+    assert off.layer is None
     np.testing.assert_array_equal(off.make()(wall), np.ones(3, dtype=np.float32))
 
 
 def test_baselines_fly_bare_unless_asked(tmp_path: Path) -> None:
     from rmfcli.evaluate import controller_spec
 
-    assert controller_spec(None, "potential-field").safety_filter is None
-    assert controller_spec(None, "potential-field", safety_filter="on").safety_filter == {}
+    assert controller_spec(None, "potential-field").layer is None
+    assert controller_spec(None, "potential-field", safety_filter="on").layer == LayerSettings()
     with pytest.raises(ConfigError, match="safety filter mode"):
         controller_spec(None, "potential-field", safety_filter="maybe")
 
@@ -292,9 +293,42 @@ def test_a_roof_farther_than_the_vertical_stop_distance_lets_the_rmf_climb_slowl
     n, c = f.bounds(_roof_observation(0.5, (0.0, 0.0, 0.0)))
     vertical = n[:, 2] > 0.99
     assert vertical.any()
-    # Hovering, the bound is allowed speed / response time, for the roof's true distance.
+    # Hovering, the tightest bound is allowed speed / response time, for the roof's true
+    # distance (the blind cone's bound up is looser: it stops at blind_stop_m).
     allowed = np.sqrt(2 * params.brake_mps2 * (0.5 - params.stop_distance_vertical_m))
-    np.testing.assert_allclose(c[vertical], allowed / params.response_s, rtol=0.05)
+    np.testing.assert_allclose(c[vertical].min(), allowed / params.response_s, rtol=0.05)
+
+
+def test_a_roof_beyond_the_influence_radius_still_bounds_the_climb() -> None:
+    """0.9 m under a flat roof the top stack reads 0.9 / sin 22.5° ≈ 2.4 m, beyond
+    influence_m: no bin bounds anything, yet climbing at 1 m/s the RMF needs about 1 m to
+    stop. The blind cone bounds the climb by the height the band's edge has seen clear."""
+    climbing = _roof_observation(0.9, (0.0, 0.0, 1.0))
+    assert climbing[6:].reshape(8, 3)[:, 0].min() > SafetyParams().influence_m
+    up = np.array([0.0, 0.0, 1.0], dtype=np.float32)
+    blind = SafetyFilter(FEATURES, SafetyParams(blind_cone=False))(climbing, up)
+    cone = SafetyFilter(FEATURES)(climbing, up)
+    assert blind[2] == 1.0  # nothing seen: full climb
+    assert cone[2] < 0.0  # braking: 1 m/s is more than the roof 1.2 m up allows
+    p = SafetyParams()
+    allowed = np.sqrt(2 * p.brake_mps2 * (0.9 - p.blind_stop_m))
+    assert 1.0 + p.response_s * cone[2] <= allowed + 0.05
+    # Level flight under the same roof is left alone.
+    level = _roof_observation(0.9, (1.0, 0.0, 0.0))
+    forward = np.array([1.0, 0.0, 0.0], dtype=np.float32)
+    np.testing.assert_allclose(SafetyFilter(FEATURES)(level, forward), forward)
+
+
+def test_the_filtered_action_moves_at_most_the_slew_per_decision() -> None:
+    """A pilot that reverses its command every decision: the output follows within
+    ``slew_mps2`` per axis, the vehicle's own limit (rotor saturation on a tilt reversal)."""
+    f = SafetyFilter(FEATURES)
+    obs = observation((0.0, 0.0, 0.0), {})
+    out = [f(obs, np.full(3, 1.0 if i % 2 else -1.0)) for i in range(12)]
+    steps = np.abs(np.diff(np.array(out), axis=0))
+    assert steps.max() <= f.params.slew_mps2 + 1e-6
+    f.reset()  # a new episode: the first command is free
+    np.testing.assert_allclose(f(obs, np.full(3, 1.0)), np.ones(3))
 
 
 def test_a_single_scan_return_does_not_fling_the_rmf_back() -> None:
@@ -330,8 +364,8 @@ def test_persistence_never_hides_what_the_rmf_closes_on() -> None:
 
 def test_behind_the_filter_a_stalled_controller_is_given_a_detour() -> None:
     """The filter holds a goal-seeker in front of rock; after the stall time the controller is
-    asked for another point (rmfcli.detour), while the filter still judges the measured
-    observation. ``detour: false`` leaves it asking for the waypoint."""
+    asked for another point (rmfcli.layer.detour), while the filter still judges the measured
+    observation. ``detour: None`` leaves it asking for the waypoint."""
     seen: list[np.ndarray] = []
 
     def goal_seeker(obs: np.ndarray) -> np.ndarray:
@@ -340,13 +374,13 @@ def test_behind_the_filter_a_stalled_controller_is_given_a_detour() -> None:
 
     rock = {s * FEATURES.stacks + k: 0.45 for s in (0, 7) for k in range(FEATURES.stacks)}
     obs = observation((0.0, 0.0, 0.0), rock)
-    flown = FilteredController(goal_seeker, SafetyFilter(FEATURES))
+    flown = FilteredController(goal_seeker, FEATURES, LayerSettings())
     flown.reset()
     actions = [flown(obs) for _ in range(60)]
     assert np.linalg.norm(seen[0][:3] - obs[:3]) == 0.0
     assert np.linalg.norm(seen[-1][:3] - obs[:3]) > 1.0  # a detour point, not the waypoint
     assert actions[-1][1] > 0.3 or actions[-1][1] < -0.3  # sideways, round the rock
-    plain = FilteredController(goal_seeker, SafetyFilter(FEATURES, SafetyParams(detour=False)))
+    plain = FilteredController(goal_seeker, FEATURES, LayerSettings(detour=None))
     seen.clear()
     for _ in range(60):
         plain(obs)

@@ -13,6 +13,7 @@ from click.testing import CliRunner
 
 from rmfcli.cli import cli
 from rmfcli.policies import SHIPPED, resolve_policy, shipped_policy
+from rmfcli.provenance import sha256_of
 from rmfcli.rl.policy_file import load_policy
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -95,7 +96,9 @@ def test_replay_outside_the_checkout_flies_the_shipped_policy(
     Path("wp.txt").write_text("1 0 0\n")
     res = CliRunner().invoke(cli, ["replay", "b.bag", "--waypoints", "wp.txt", "--json", "r.json"])
     assert res.exit_code == 0, res.output
-    assert json.loads(Path("r.json").read_text())["controller"] == str(shipped_policy("oa"))
+    report = json.loads(Path("r.json").read_text())
+    assert report["controller"].startswith(str(shipped_policy("oa")))
+    assert report["provenance"]["policy_sha256"] == sha256_of(shipped_policy("oa"))
     assert "potential-field" not in res.output
 
 

@@ -243,17 +243,22 @@ def test_stage_5_learns_behind_the_safety_filter_and_its_policy_flies_behind_it(
     """The default stage 5 trains behind the filter; the policy file says so, and evaluate
     then flies it behind the same filter (auto), or bare on request."""
     from rmfcli.evaluate import controller_spec
+    from rmfcli.layer.pilot import FilteredController
+    from rmfcli.layer.settings import LayerSettings
     from rmfcli.rl.config import DEFAULT_CONFINED
-    from rmfcli.safety import FilteredController
 
     cfg = tiny("oa", (1, 5), eval_episodes=0)
     cfg = replace(cfg, confined=replace(DEFAULT_CONFINED, safety_filter={"stop_distance_m": 0.45}))
     cfg = replace(cfg, steps_per_stage={1: 150, 5: 150}, steps=None)
     cfg = replace(cfg, expert=replace(cfg.expert, demo_steps=100))
     train(cfg, tmp_path, log=lambda _: None, show_progress=False)
-    assert load_policy(tmp_path / "stage-1" / "policy.pt").metadata["safety_filter"] is None
+    assert load_policy(tmp_path / "stage-1" / "policy.pt").metadata["safety_layer"] is None
     path = tmp_path / "stage-5" / "policy.pt"
-    assert load_policy(path).metadata["safety_filter"] == {"stop_distance_m": 0.45}
+    pinned = load_policy(path).metadata["safety_layer"]
+    # Pinned: every setting stored, the one asked for among them, the detour's too.
+    assert pinned["filter"]["stop_distance_m"] == 0.45
+    assert set(pinned["filter"]) == set(LayerSettings().to_dict()["filter"])
+    assert pinned["detour"] == LayerSettings().to_dict()["detour"]
     spec = controller_spec(path, None)
     controller = spec.make()
     assert isinstance(controller, FilteredController)

@@ -66,8 +66,18 @@ SAFETY_FILTER = click.option(
     type=click.Choice(["auto", "on", "off"]),
     default="auto",
     show_default=True,
-    help="The LiDAR safety filter (docs/flying.md): auto flies a policy as its file says and a "
-    "baseline without; on puts any controller behind it; off flies without.",
+    help="The safety layer, filter and detour (docs/flying.md): auto flies a policy behind the "
+    "layer its file pins and a baseline without; on puts any controller behind it (a baseline "
+    "behind today's defaults); off flies the bare controller.",
+)
+SAFETY_SET = click.option(
+    "--safety-set",
+    "safety_set",
+    multiple=True,
+    metavar="KEY=VALUE",
+    help="Change one setting of the safety layer for this run (repeatable): a filter or detour "
+    "setting (`policy info` lists them; filter.KEY / detour.KEY to be explicit), or "
+    "detour=off. The report names the settings flown.",
 )
 CLOUD_EVERY = click.option(
     "--cloud-every",
@@ -214,6 +224,7 @@ MAX_WORLD_ROWS = 12
     "starts a local one; HOST:PORT joins that head node (docs/flying.md).",
 )
 @SAFETY_FILTER
+@SAFETY_SET
 @user_errors
 def evaluate(
     policy_path: Path | None,
@@ -233,6 +244,7 @@ def evaluate(
     workers: int | None,
     ray_address: str | None,
     safety_filter: str,
+    safety_set: tuple[str, ...],
 ) -> None:
     """Fly the evaluation worlds' waypoints in order and report per world and overall.
 
@@ -295,7 +307,9 @@ def evaluate(
             ("--json", json_path),
         ],
     )
-    spec = controller_spec(policy_path, controller, tasks=TASKS, safety_filter=safety_filter)
+    spec = controller_spec(
+        policy_path, controller, tasks=TASKS, safety_filter=safety_filter, safety_set=safety_set
+    )
     if uses_collision_free_waypoints(spec, collision_free):
         who = "a tracking policy has no LiDAR: it flies" if spec.task == "tracking" else "flying"
         click.echo(
@@ -331,7 +345,7 @@ def evaluate(
             groups=groups,
             workers=workers,
             ray_address=ray_address,
-            source=ControllerSource.of(policy_path, controller, TASKS, safety_filter),
+            source=ControllerSource.of(policy_path, controller, TASKS, safety_filter, safety_set),
         )
     _write_json(json_path, report)
     _print_evaluation(report)
@@ -560,6 +574,7 @@ def _print_evaluation(report: dict[str, Any]) -> None:
 @JSON_OUT
 @CLOUD_EVERY
 @SAFETY_FILTER
+@SAFETY_SET
 @user_errors
 def replay(
     bag: Path | None,
@@ -592,6 +607,7 @@ def replay(
     json_path: Path | None,
     cloud_every: int | None,
     safety_filter: str,
+    safety_set: tuple[str, ...],
 ) -> None:
     """Fly the RMF's own dynamics against a recorded flight's LiDAR scans (SPEC §8).
 
@@ -630,9 +646,20 @@ def replay(
         overrides["elevation_min_deg"], overrides["elevation_max_deg"] = elevation
     if max_range is not None:
         overrides["max_range_m"] = max_range
-    spec = controller_spec(
-        policy_path, controller, feature_overrides=overrides, safety_filter=safety_filter
-    )
+
+    def spec_for(elevation: float | None) -> Any:
+        return controller_spec(
+            policy_path,
+            controller,
+            feature_overrides=overrides,
+            safety_filter=safety_filter,
+            safety_set=safety_set,
+            sensor_elevation_max_deg=elevation,
+        )
+
+    # Checked now (a bad policy or --safety-set fails before the recording is read); a
+    # bundle's variant is chosen once the recorded sensor's field is known.
+    spec = spec_for(None)
     if lidar_profile is not None:
         if sensor != "map":
             raise click.BadParameter(
@@ -654,13 +681,17 @@ def replay(
         map_voxel_m=voxel_m,
         map_file=None if map_file is None else str(map_file),
     )
-    # The report names what flew: a controller behind the filter is another controller.
-    name = spec.name if spec.safety_filter is None else f"{spec.name} behind the safety filter"
+
+    def choose(elevation: float | None) -> tuple[Any, str, dict[str, Any]]:
+        flown = spec_for(elevation) if elevation is not None else spec
+        return flown.make(), flown_name(flown), flown.provenance(None, None)
+
     result = fly_replay(
         bag,
-        spec.make(),
-        name,
+        None,
+        flown_name(spec),
         settings,
+        choose_controller=choose,
         waypoint_file=waypoint_file,
         topics=(cloud_topic, pose_topic, path_topic),
         record_path=record_path,
@@ -675,6 +706,13 @@ def replay(
         click.echo(f"wrote {record_path} — open it with: rerun {record_path}")
     if json_path is not None:
         click.echo(f"wrote {json_path}")
+
+
+def flown_name(spec: Any) -> str:
+    """The report's name of what flew: a controller behind the layer is another controller,
+    and a bundle's variant is named."""
+    name = spec.name if spec.variant is None else f"{spec.name} ({spec.variant})"
+    return name if spec.layer is None else f"{name} behind the safety layer"
 
 
 def fly_replay(

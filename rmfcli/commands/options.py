@@ -11,6 +11,7 @@ option's ``--help``, where click shows the range.
 from __future__ import annotations
 
 import math
+from pathlib import Path
 from typing import Any
 
 import click
@@ -91,8 +92,11 @@ class PolicyPath(click.ParamType):
         return "|".join(["FILE", *SHIPPED])
 
     def convert(self, value: Any, param: click.Parameter | None, ctx: click.Context | None) -> Any:
-        from rmfcli.policies import resolve_policy
+        from rmfcli.policies import alias_note, resolve_policy
 
+        note = alias_note(str(value)) if not Path(str(value)).is_file() else None
+        if note is not None:
+            click.echo(note, err=True)
         return resolve_policy(value)
 
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 import click
 
@@ -35,7 +36,12 @@ def demo(policy_path: Path | None, record_path: Path) -> None:
     The same as `rmfcli replay --record demo.rrd`: the RMF flies its own dynamics against the
     recorded LiDAR scans, SOR-filtered (k 40, n 0.01), along the recorded planner path.
     """
-    from rmfcli.commands.fly_commands import _print_replay, default_controller, fly_replay
+    from rmfcli.commands.fly_commands import (
+        _print_replay,
+        default_controller,
+        flown_name,
+        fly_replay,
+    )
     from rmfcli.dataset import bundled_bag_path
     from rmfcli.evaluate import controller_spec
     from rmfcli.filtering import SorParams
@@ -53,7 +59,14 @@ def demo(policy_path: Path | None, record_path: Path) -> None:
         err=True,
     )
     settings = ReplaySettings(sor=SorParams(), features=spec.features, decision_hz=spec.decision_hz)
-    result = fly_replay(None, spec.make(), spec.name, settings, record_path=record_path)
+
+    def choose(elevation: float | None) -> tuple[Any, str, dict[str, Any]]:
+        flown = controller_spec(policy_path, controller, sensor_elevation_max_deg=elevation)
+        return flown.make(), flown_name(flown), flown.provenance(None, None)
+
+    result = fly_replay(
+        None, None, flown_name(spec), settings, record_path=record_path, choose_controller=choose
+    )
     _print_replay(result)
     click.echo(f"wrote {record_path} — open it with: rerun {record_path}")
 

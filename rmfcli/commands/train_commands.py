@@ -442,16 +442,39 @@ def policy_info(path: Path, as_json: bool) -> None:
     )
     click.echo(f"  LiDAR        {meta['lidar_profile']}, decisions at {meta['decision_hz']} Hz")
     click.echo(f"  action       [-1, 1]³ × {meta['action_scale_mps2']} m/s², world frame")
-    if meta.get("safety_filter") is not None:
-        from rmfcli.safety import SafetyParams
+    from rmfcli.provenance import sha256_of
+    from rmfcli.rl.policy_file import layer_of
 
-        settings = SafetyParams.from_dict(meta["safety_filter"]).to_dict()
+    click.echo(f"  sha256       {sha256_of(path)}")
+    layer = layer_of(meta, str(path))
+    pinned = (
+        "pinned in the file"
+        if meta.get("safety_layer") is not None
+        else ("an older file's settings over today's defaults")
+    )
+    if layer is None:
+        click.echo("  safety layer none: flies bare (--safety-filter on adds today's defaults)")
+    else:
         click.echo(
-            "  flies behind the LiDAR safety filter: "
-            + ", ".join(
-                f"{k} {str(v).lower() if isinstance(v, bool) else format(v, 'g')}"
-                for k, v in settings.items()
+            f"  safety layer ({pinned}, at {meta['decision_hz']} Hz and ±{meta['action_scale_mps2']:g} m/s²)"
+        )
+        for group, settings in layer.to_dict().items():
+            click.echo(
+                f"    {group:<7} "
+                + (
+                    "off"
+                    if settings is None
+                    else ", ".join(
+                        f"{k} {str(v).lower() if isinstance(v, bool) else format(v, 'g')}"
+                        for k, v in settings.items()
+                    )
+                )
             )
+    for entry in meta.get("variants") or []:
+        click.echo(
+            f"  variant      {entry.get('name')} (stage {entry.get('stage')}) flies a sensor whose "
+            f"field ends below {entry.get('sensor_elevation_below_deg')}°; "
+            f"{meta.get('variant', 'the main actor')} flies the rest"
         )
     click.echo(
         f"  training     preset {meta['preset']}, stage {meta['stage']}, {meta['steps']} steps, seed {meta['seed']}"

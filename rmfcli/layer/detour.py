@@ -39,9 +39,8 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from rmfcli.controllers import bin_directions
 from rmfcli.errors import ConfigError
-from rmfcli.features import OBS_FEATURES_START, OBS_GOAL_ERROR, FeatureParams
+from rmfcli.features import OBS_FEATURES_START, OBS_GOAL_ERROR, FeatureParams, bin_directions
 
 # A jump of the waypoint distance by more than this in one decision is a new waypoint, metres.
 _NEW_WAYPOINT_M = 1.0
@@ -61,12 +60,10 @@ class DetourParams:
     min_turn_deg: float = 40.0
     min_climb_deg: float = 17.5
     flank_m: float = 0.8
-    stop_m: float = 0.5
     max_detour_m: float = 2.0
     arrive_m: float = 0.4
     speed_mps: float = 0.3
     grace_s: float = 2.0
-    decision_period_s: float = 0.1
 
     def __post_init__(self) -> None:
         for f in fields(self):
@@ -75,8 +72,6 @@ class DetourParams:
                 isinstance(value, int | float) and math.isfinite(value) and value > 0
             ):
                 raise ConfigError(f"detour: {f.name} must be a positive number, got {value!r}")
-        if self.free_m <= self.stop_m:
-            raise ConfigError(f"detour: free_m ({self.free_m}) must exceed stop_m ({self.stop_m})")
 
 
 class Detour:
@@ -84,9 +79,25 @@ class Detour:
 
     Stateful: call ``reset()`` at the start of every episode."""
 
-    def __init__(self, features: FeatureParams, params: DetourParams | None = None) -> None:
+    def __init__(
+        self,
+        features: FeatureParams,
+        params: DetourParams | None = None,
+        *,
+        stop_m: float = 0.5,
+        decision_period_s: float = 0.1,
+    ) -> None:
+        """``stop_m``: the safety filter's stop distance, metres (a detour point stops that
+        short of its bin's return); ``decision_period_s``: the policy's, seconds."""
         self.features = features
         self.params = params or DetourParams()
+        if self.params.free_m <= stop_m:
+            raise ConfigError(
+                f"detour: free_m ({self.params.free_m}) must exceed the filter's stop distance "
+                f"({stop_m})"
+            )
+        self.stop_m = stop_m
+        self.decision_period_s = decision_period_s
         self._directions = bin_directions(features)  # (N·K, 3) unit, {b}
         self.reset()
 
@@ -118,10 +129,10 @@ class Detour:
         if distance < self._best_m - p.progress_m:
             self._best_m, self._stalled_s = distance, 0.0
         else:
-            self._stalled_s += p.decision_period_s
+            self._stalled_s += self.decision_period_s
         if self._target is not None:
             to_target = self._target + error  # (D − p_ref) + (p_ref − p) = D − p
-            self._left_s -= p.decision_period_s
+            self._left_s -= self.decision_period_s
             arrived = float(np.linalg.norm(to_target)) < p.arrive_m
             if arrived or self._left_s <= 0.0:
                 if not arrived and self._heading is not None:
@@ -163,7 +174,7 @@ class Detour:
         vertical = np.array([[0.0, 0.0, 1.0 if goal[2] >= 0.0 else -1.0]])
         climb = abs(float(goal[2])) >= math.sin(math.radians(p.min_climb_deg))
         u = np.vstack([self._directions, vertical])
-        ranges = np.append(ranges, p.max_detour_m + p.stop_m if climb else 0.0)
+        ranges = np.append(ranges, p.max_detour_m + self.stop_m if climb else 0.0)
         cosine = u @ goal
         bins = ranges[:-1].reshape(self.features.sectors, self.features.stacks)
         flanks = np.maximum(np.roll(bins, 1, axis=0), np.roll(bins, -1, axis=0)).reshape(-1)
@@ -183,7 +194,7 @@ class Detour:
         best = int(np.argmax(np.where(open_, score, -np.inf)))
         if self._side == 0 and side[best] != 0:
             self._side = int(side[best])
-        reach = min(float(ranges[best]) - p.stop_m, p.max_detour_m)
+        reach = min(float(ranges[best]) - self.stop_m, p.max_detour_m)
         return u[best] * reach
 
 

@@ -52,6 +52,27 @@ single-scan return nearer than the stop distance no longer flings the RMF back (
 while a real obstacle bounds one decision later at most. This makes the filter stateful:
 ``reset()`` between episodes.
 
+**Decision — the blind cone.** Above and below the band the LiDAR sees nothing, and a roof
+seen only at the band's edge is far in range but near in height: climbing at 1 m/s under a
+vaulted roof, the RMF met the roof before any bin was within ``influence_m`` (a random
+pilot behind the filter hit the roof in most tunnels within 3 s). Every surface that reaches
+the band's upper edge in some sector is at least that edge ray's height above the LiDAR, and a
+bin's nearest return lies at or inside its edge ray's, so min over the top stack of
+d·sin(elevation_max) is a lower bound on the height of any such roof (``blind_cone``); the
+climb is bounded by it as by a bin straight up, with its own stop distance
+(``blind_stop_m``, the RMF being 0.10 m tall) and no push back (it is inferred, not seen). The
+same holds for floors below the bottom stack. Exact for a flat roof; what it cannot bound is a
+thing wholly inside the cone (a pipe straight overhead, narrower than the cone at its height),
+written down in docs/flying.md.
+
+**Decision — the vehicle's own limit.** The Lee controller reaches a new acceleration by
+tilting; a command that reverses its horizontal part from one decision to the next asks for
+torques that saturate the rotors, and the collective thrust the saturated rotors give is not
+the one asked for: behind a random pilot the RMF kept climbing at +0.7 m/s² while the filter
+commanded −1 (measured, docs/flying.md). The filtered action therefore moves at most
+``slew_mps2`` per axis per decision from the last one, and the QP's box is that window: the
+braking the bounds assume (``brake_mps2`` = half of a_max) is then what the vehicle delivers.
+
 Why d_stop is well outside the RMF's 0.15 m half-width: the LiDAR drops returns nearer than
 its minimum range (0.3 m for the Ouster profiles), so a wall closer than that vanishes from
 ``s_pc``; the filter must act before the RMF gets there.
@@ -59,21 +80,24 @@ its minimum range (0.3 m for the Ouster profiles), so a wall closer than that va
 
 from __future__ import annotations
 
+import math
 from dataclasses import asdict, dataclass, fields
 from typing import Any
 
-import gymnasium as gym
 import numpy as np
 import numpy.typing as npt
 
-from rmfcli.controllers import bin_directions
-from rmfcli.detour import Detour, DetourParams
 from rmfcli.errors import ConfigError
-from rmfcli.features import OBS_FEATURES_START, OBS_NEG_VELOCITY, FeatureParams
-from rmfcli.flight import Controller
+from rmfcli.features import (
+    OBS_FEATURES_START,
+    OBS_NEG_VELOCITY,
+    BinGeometry,
+    FeatureParams,
+    bin_directions,
+)
 
 # The on/off settings of ``SafetyParams``; every other one is a positive number.
-_SWITCHES = ("edges", "surfaces", "persist", "detour")
+_SWITCHES = ("edges", "surfaces", "persist", "blind_cone")
 
 
 @dataclass(frozen=True)
@@ -89,7 +113,6 @@ class SafetyParams:
             period plus the vehicle's lag).
         influence_m: bins farther than this bound nothing, metres.
         recede_gain: speed away from a bin per metre inside ``stop_distance_m``, 1/s.
-        accel_limit_mps2: the action box, m/s² per axis (the environment's a_max).
         sweeps: Hildreth iterations over all bounds.
         edges: a bin whose neighbour is as near takes the shared edge's direction (module
             docstring); False: every bin its centre.
@@ -99,12 +122,14 @@ class SafetyParams:
         surface_ratio: the inner bin may be at most this many times as far for that.
         stop_distance_vertical_m: the stop distance of a bound straight up or down, metres.
         persist: a bin's range is the larger of this and the previous observation's
-            (less the closing distance of one decision); False: this observation alone.
-        decision_period_s: time between observations, seconds (the persistence's slack).
-        detour: when the filter has held the RMF short of its waypoint, steer the
-            controller's reference round the obstacle (``rmfcli.detour``, its defaults but
-            this filter's stop distance and decision period); False: the controller alone
-            decides.
+            (less the closing distance of one decision: the policy's decision period at the
+            measured speed); False: this observation alone.
+        blind_cone: bound the climb and the descent by the height up to which the band's
+            outer edge sees nothing (module docstring); False: only what the bins bound.
+        blind_stop_m: the stop distance of those two bounds, metres from the LiDAR (no
+            recede: they are inferred, not seen).
+        slew_mps2: the most the filtered acceleration changes per axis from one decision to
+            the next, m/s² (module docstring, "the vehicle's own limit").
     """
 
     stop_distance_m: float = 0.5
@@ -112,7 +137,6 @@ class SafetyParams:
     response_s: float = 0.2
     influence_m: float = 2.0
     recede_gain: float = 1.0
-    accel_limit_mps2: float = 1.0
     sweeps: int = 30
     edges: bool = True
     edge_tolerance: float = 0.05
@@ -120,8 +144,9 @@ class SafetyParams:
     surface_ratio: float = 4.0
     stop_distance_vertical_m: float = 0.35
     persist: bool = True
-    decision_period_s: float = 0.1
-    detour: bool = True
+    blind_cone: bool = True
+    blind_stop_m: float = 0.15
+    slew_mps2: float = 0.5
 
     def __post_init__(self) -> None:
         for name in _SWITCHES:
@@ -167,16 +192,30 @@ class SafetyFilter:
     Stateful when ``params.persist``: it keeps the previous observation's bins, so call
     ``reset()`` at the start of every episode."""
 
-    def __init__(self, features: FeatureParams, params: SafetyParams | None = None) -> None:
+    def __init__(
+        self,
+        features: FeatureParams,
+        params: SafetyParams | None = None,
+        *,
+        decision_period_s: float = 0.1,
+        accel_limit_mps2: float = 1.0,
+    ) -> None:
+        """``decision_period_s``, seconds, and ``accel_limit_mps2``, m/s² per axis: the
+        policy's decision period and action box (``rmfcli.layer.settings.PilotLimits``), not
+        settings of the filter's own."""
         self.features = features
         self.params = params or SafetyParams()
+        self.decision_period_s = decision_period_s
+        self.accel_limit_mps2 = accel_limit_mps2
         self._directions = bin_directions(features)  # (N·K, 3) unit, {b}
-        self._geometry = _BinGeometry(features)
+        self._geometry = BinGeometry(features)
         self._previous: npt.NDArray[np.float64] | None = None
+        self._last_action: npt.NDArray[np.float64] | None = None
 
     def reset(self) -> None:
-        """Forgets the previous observation (a new episode)."""
+        """Forgets the previous observation and action (a new episode)."""
         self._previous = None
+        self._last_action = None
 
     def ranges(
         self,
@@ -189,7 +228,7 @@ class SafetyFilter:
         ranges = obs[OBS_FEATURES_START : OBS_FEATURES_START + self.features.size]
         if previous is None or not self.params.persist:
             return ranges
-        closing_m = float(np.linalg.norm(obs[OBS_NEG_VELOCITY])) * self.params.decision_period_s
+        closing_m = float(np.linalg.norm(obs[OBS_NEG_VELOCITY])) * self.decision_period_s
         return np.fmax(ranges, previous - closing_m)
 
     def bounds(
@@ -208,10 +247,10 @@ class SafetyFilter:
         d = ranges[near]
         if p.edges and len(d):
             finite = np.where(np.isfinite(ranges), ranges, np.inf)
-            n, bounding = self._geometry.directions(finite, near, p.edge_tolerance)
+            n, bounding = _directions(self._geometry, finite, near, p.edge_tolerance)
             if p.surfaces:
-                n, d = self._geometry.surfaces(
-                    finite, near, n, d, p.edge_tolerance, p.surface_ratio
+                n, d = _surfaces(
+                    self._geometry, finite, near, n, d, p.edge_tolerance, p.surface_ratio
                 )
             n, d = n[bounding], d[bounding]
         # The stop distance shrinks towards the vertical: the RMF is flatter than it is wide.
@@ -221,6 +260,13 @@ class SafetyFilter:
             np.sqrt(2.0 * p.brake_mps2 * np.maximum(d - stop, 0.0)),
             -p.recede_gain * (stop - d),
         )
+        if p.blind_cone:
+            up, down = _clear_heights(self._geometry, ranges, self.features.max_range_m)
+            n = np.vstack([n, [[0.0, 0.0, 1.0], [0.0, 0.0, -1.0]]])
+            heights = np.array([up, down]) - p.blind_stop_m
+            allowed = np.concatenate(
+                [allowed, np.sqrt(2.0 * p.brake_mps2 * np.maximum(heights, 0.0))]
+            )
         return n, (allowed - n @ velocity) / p.response_s
 
     def __call__(
@@ -228,108 +274,101 @@ class SafetyFilter:
     ) -> npt.NDArray[np.float32]:
         """(3,) the filtered acceleration, m/s², {w}, for one (6 + N·K,) observation."""
         p = self.params
-        a_max = p.accel_limit_mps2
-        a = np.clip(np.asarray(action, dtype=np.float64).reshape(3), -a_max, a_max)
+        a_max = self.accel_limit_mps2
+        lo, hi = np.full(3, -a_max), np.full(3, a_max)
+        if self._last_action is not None:
+            lo = np.maximum(lo, self._last_action - p.slew_mps2)
+            hi = np.minimum(hi, self._last_action + p.slew_mps2)
+        a = np.clip(np.asarray(action, dtype=np.float64).reshape(3), lo, hi)
         n, c = self.bounds(observation, self._previous)
         self._previous = self.ranges(observation).copy()  # this scan's own bins, for the next call
         if len(c) == 0 or np.all(n @ a <= c):
+            self._last_action = a
             return a.astype(np.float32)
         # The box as six more half-spaces, so the projection respects it too.
         eye = np.eye(3)
         normals = np.vstack([n, eye, -eye])
-        limits = np.concatenate([c, np.full(6, a_max)])
-        safe = _project(a, normals, limits, p.sweeps)
-        return np.clip(safe, -a_max, a_max).astype(np.float32)
+        limits = np.concatenate([c, hi, -lo])
+        safe = np.clip(_project(a, normals, limits, p.sweeps), lo, hi)
+        self._last_action = safe
+        return safe.astype(np.float32)
 
 
-class _BinGeometry:
-    """Each bin's centre and edges in azimuth and elevation, radians, and its neighbours
-    across each edge (−1 where there is none): (N·K, 3) angles [centre, lower edge, upper
-    edge] and (N·K, 2) neighbours [across the lower, across the upper] per axis."""
+def _clear_heights(
+    geometry: BinGeometry, ranges: npt.NDArray[np.float64], max_range_m: float
+) -> tuple[float, float]:
+    """Metres above and below the LiDAR up to which no surface that reaches the band's
+    outer edge can lie (module docstring, "the blind cone"): the nearest height at which
+    the top (bottom) stack's returns meet that edge. A bin's range is its nearest return,
+    at or inside the edge ray's, so the height is a lower bound."""
+    clean = np.where(np.isfinite(ranges), ranges, max_range_m)
+    up = float(np.min(clean[geometry.stack == 0])) * math.sin(geometry.top_rad)
+    down = float(np.min(clean[geometry.stack == geometry.stacks - 1])) * math.sin(
+        -geometry.bottom_rad
+    )
+    # A band that does not reach above (below) the level sees no roof (floor) at all.
+    return max(up, 0.0), max(down, 0.0)
 
-    def __init__(self, features: FeatureParams) -> None:
-        n_s, n_k = features.sectors, features.stacks
-        step = 2.0 * np.pi / n_s
-        width = np.radians(features.elevation_max_deg - features.elevation_min_deg) / n_k
-        top = np.radians(features.elevation_max_deg)
-        s, k = np.divmod(np.arange(n_s * n_k), n_k)  # sector-major, stack 0 the highest
-        self.azimuth = np.stack([(s + 0.5) * step, s * step, (s + 1) * step], axis=1)
-        el_upper = top - k * width
-        self.elevation = np.stack([el_upper - 0.5 * width, el_upper - width, el_upper], axis=1)
-        # With fewer than three sectors a sector's two neighbours are one and the same.
-        ring = n_s >= 3
-        self.az_neighbours = np.stack(
-            [
-                np.where(ring, ((s - 1) % n_s) * n_k + k, -1),
-                np.where(ring, ((s + 1) % n_s) * n_k + k, -1),
-            ],
-            axis=1,
-        )
-        self.el_neighbours = np.stack(
-            [np.where(k < n_k - 1, s * n_k + k + 1, -1), np.where(k > 0, s * n_k + k - 1, -1)],
-            axis=1,
-        )
-        # An outer stack's bin, its inner neighbour, and the edges where each one's minimum
-        # lies for a surface that comes nearer outwards: the band's edge, the shared edge.
-        outer = (k == 0) | (k == n_k - 1) if n_k >= 2 else np.zeros(len(k), dtype=bool)
-        self.outer = outer
-        self.inner = np.where(k == 0, self.el_neighbours[:, 0], self.el_neighbours[:, 1])
-        self.outer_edge = np.where(k == 0, self.elevation[:, 2], self.elevation[:, 1])
-        self.shared_edge = np.where(k == 0, self.elevation[:, 1], self.elevation[:, 2])
 
-    def directions(
-        self, ranges: npt.NDArray[np.float64], near: npt.NDArray[np.bool_], tolerance: float
-    ) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.bool_]]:
-        """(J, 3) unit directions of the ``near`` bins — on each axis the edge shared with the
-        one neighbour that is as near as the bin and nearer than the other, else the centre —
-        and (J,) which of them bound anything: a bin whose surface runs on into a strictly
-        nearer bin above or below it is that bin's surface, and the nearer bin's bound along
-        the same azimuth is the tighter one (kept, it would only tilt the bounds of two facing
-        walls into a push up or down)."""
-        d = ranges[near]
-        az, _ = _choose(self.azimuth[near], self.az_neighbours[near], ranges, d, tolerance)
-        el, nearer = _choose(self.elevation[near], self.el_neighbours[near], ranges, d, tolerance)
-        unit = np.stack([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)], axis=1)
-        return unit, ~nearer
+def _directions(
+    geometry: BinGeometry,
+    ranges: npt.NDArray[np.float64],
+    near: npt.NDArray[np.bool_],
+    tolerance: float,
+) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.bool_]]:
+    """(J, 3) unit directions of the ``near`` bins — on each axis the edge shared with the
+    one neighbour that is as near as the bin and nearer than the other, else the centre —
+    and (J,) which of them bound anything: a bin whose surface runs on into a strictly
+    nearer bin above or below it is that bin's surface, and the nearer bin's bound along
+    the same azimuth is the tighter one (kept, it would only tilt the bounds of two facing
+    walls into a push up or down)."""
+    d = ranges[near]
+    az, _ = _choose(geometry.azimuth[near], geometry.az_neighbours[near], ranges, d, tolerance)
+    el, nearer = _choose(
+        geometry.elevation[near], geometry.el_neighbours[near], ranges, d, tolerance
+    )
+    unit = np.stack([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)], axis=1)
+    return unit, ~nearer
 
-    def surfaces(
-        self,
-        ranges: npt.NDArray[np.float64],
-        near: npt.NDArray[np.bool_],
-        unit: npt.NDArray[np.float64],
-        d: npt.NDArray[np.float64],
-        tolerance: float,
-        ratio: float,
-    ) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
-        """The ``near`` bins' (J, 3) directions and (J,) distances with every roof or floor
-        bin's replaced by the nearest point of the line through its two returns (module
-        docstring); the other bins' as given."""
-        idx = np.flatnonzero(near)
-        inner = self.inner[idx]
-        d_in = np.where(inner >= 0, ranges[np.maximum(inner, 0)], np.inf)
-        surface = self.outer[idx] & (d_in > d * (1.0 + tolerance)) & (d_in <= ratio * d)
-        if not surface.any():
-            return unit, d
-        rows = idx[surface]
-        # The sector's vertical plane: h along the bin's azimuth, z up.
-        e_out, e_in = self.outer_edge[rows], self.shared_edge[rows]
-        p_out = np.stack([d[surface] * np.cos(e_out), d[surface] * np.sin(e_out)], axis=1)
-        p_in = np.stack([d_in[surface] * np.cos(e_in), d_in[surface] * np.sin(e_in)], axis=1)
-        t = p_out - p_in
-        s = -np.einsum("ij,ij->i", p_in, t) / np.einsum("ij,ij->i", t, t)
-        # The foot lies beyond the outer return where the surface runs on past the band; where
-        # it does not, the outer return is itself the nearest point.
-        foot = np.where((s > 1.0)[:, None], p_in + s[:, None] * t, p_out)
-        h = np.maximum(foot[:, 0], 0.0)  # beyond the vertical: the point straight above/below
-        z = foot[:, 1]
-        dist = np.hypot(h, z)
-        el = np.arctan2(z, h)
-        u = unit[surface]
-        az = np.arctan2(u[:, 1], u[:, 0])
-        unit, d = unit.copy(), d.copy()
-        unit[surface] = np.stack([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)], 1)
-        d[surface] = dist
+
+def _surfaces(
+    geometry: BinGeometry,
+    ranges: npt.NDArray[np.float64],
+    near: npt.NDArray[np.bool_],
+    unit: npt.NDArray[np.float64],
+    d: npt.NDArray[np.float64],
+    tolerance: float,
+    ratio: float,
+) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
+    """The ``near`` bins' (J, 3) directions and (J,) distances with every roof or floor
+    bin's replaced by the nearest point of the line through its two returns (module
+    docstring); the other bins' as given."""
+    idx = np.flatnonzero(near)
+    inner = geometry.inner[idx]
+    d_in = np.where(inner >= 0, ranges[np.maximum(inner, 0)], np.inf)
+    surface = geometry.outer[idx] & (d_in > d * (1.0 + tolerance)) & (d_in <= ratio * d)
+    if not surface.any():
         return unit, d
+    rows = idx[surface]
+    # The sector's vertical plane: h along the bin's azimuth, z up.
+    e_out, e_in = geometry.outer_edge[rows], geometry.shared_edge[rows]
+    p_out = np.stack([d[surface] * np.cos(e_out), d[surface] * np.sin(e_out)], axis=1)
+    p_in = np.stack([d_in[surface] * np.cos(e_in), d_in[surface] * np.sin(e_in)], axis=1)
+    t = p_out - p_in
+    s = -np.einsum("ij,ij->i", p_in, t) / np.einsum("ij,ij->i", t, t)
+    # The foot lies beyond the outer return where the surface runs on past the band; where
+    # it does not, the outer return is itself the nearest point.
+    foot = np.where((s > 1.0)[:, None], p_in + s[:, None] * t, p_out)
+    h = np.maximum(foot[:, 0], 0.0)  # beyond the vertical: the point straight above/below
+    z = foot[:, 1]
+    dist = np.hypot(h, z)
+    el = np.arctan2(z, h)
+    u = unit[surface]
+    az = np.arctan2(u[:, 1], u[:, 0])
+    unit, d = unit.copy(), d.copy()
+    unit[surface] = np.stack([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)], 1)
+    d[surface] = dist
+    return unit, d
 
 
 def _choose(
@@ -371,62 +410,3 @@ def _project(
                 x0_, x1, x2 = x0_ - step * n0, x1 - step * n1, x2 - step * n2
                 lam[j] = new
     return np.array([x0_, x1, x2])
-
-
-class FilteredController:
-    """A controller whose every action passes through a ``SafetyFilter`` first, and whose
-    reference is steered round what holds it still (``rmfcli.detour``) when the filter's
-    settings ask for it. The filter always judges the observation as measured."""
-
-    def __init__(self, controller: Controller, safety: SafetyFilter) -> None:
-        self.controller = controller
-        self.safety = safety
-        p = safety.params
-        self.detour = (
-            Detour(
-                safety.features,
-                DetourParams(stop_m=p.stop_distance_m, decision_period_s=p.decision_period_s),
-            )
-            if p.detour
-            else None
-        )
-
-    def reset(self) -> None:
-        self.safety.reset()
-        if self.detour is not None:
-            self.detour.reset()
-        reset = getattr(self.controller, "reset", None)
-        if reset is not None:
-            reset()
-
-    def __call__(self, observation: npt.NDArray[np.float32]) -> npt.NDArray[np.float32]:
-        seen = observation if self.detour is None else self.detour(observation)
-        return self.safety(observation, self.controller(seen))
-
-
-class SafetyFilterWrapper(gym.Wrapper[Any, Any, Any, Any]):
-    """An environment whose actions pass the safety filter on the latest observation: what a
-    policy that flies behind the filter trains in. The learner's replay buffer keeps its own
-    (unfiltered) action; the filter is part of the dynamics it learns."""
-
-    def __init__(self, env: gym.Env[Any, Any], safety: SafetyFilter) -> None:
-        super().__init__(env)
-        self.safety = safety
-        self._observation: Any = None
-
-    def reset(self, **kwargs: Any) -> tuple[Any, dict[str, Any]]:
-        obs, info = self.env.reset(**kwargs)
-        self.safety.reset()
-        self._observation = obs
-        return obs, info
-
-    def step(self, action: Any) -> tuple[Any, float, bool, bool, dict[str, Any]]:
-        obs, reward, terminated, truncated, info = self.env.step(
-            self.safety(self._observation, action)
-        )
-        self._observation = obs
-        return obs, float(reward), terminated, truncated, info
-
-    def expert_action(self) -> Any:
-        """The privileged expert's action (``RmfEnv.expert_action``), for the demonstrations."""
-        return self.env.unwrapped.expert_action()  # type: ignore[attr-defined]

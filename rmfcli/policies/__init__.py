@@ -1,8 +1,7 @@
 """The policies shipped with rmfcli, found from any folder and addressable by name.
 
-``oa.pt`` (obstacle avoidance), ``tracking.pt`` (the tracking controller) and
-``oa-confined.pt`` (obstacle avoidance after the confined-space stage 5) are package data:
-they live here, in ``rmfcli/policies/``, and are installed with the package, so ``--policy oa``
+``oa.pt`` (obstacle avoidance: one bundle for every place, its safety layer pinned inside it)
+and ``tracking.pt`` (the tracking controller) are package data: they live here, in ``rmfcli/policies/``, and are installed with the package, so ``--policy oa``
 and the default policy of ``replay`` and ``demo`` work wherever rmfcli runs. In a source
 checkout ``policies/oa.pt`` and ``policies/tracking.pt`` are relative symbolic links to these
 files (the paths the docs and the results use): there is one copy of each policy, and
@@ -15,14 +14,29 @@ import os
 from importlib import resources
 from pathlib import Path
 
-# name → file in this package
-SHIPPED = {"oa": "oa.pt", "tracking": "tracking.pt", "oa-confined": "oa-confined.pt"}
+# name → file in this package. ``oa`` is one bundle for every place: its confined-space actor
+# and, for sensors whose field ends below the feature band's (a VLP-16's ±15°), the stage-4
+# actor, chosen from the sensor (``rmfcli.rl.policy_file.choose_variant``).
+SHIPPED = {"oa": "oa.pt", "tracking": "tracking.pt"}
+# Old names that still work for one release, and what they now mean.
+ALIASES = {"oa-confined": "oa"}
 DEFAULT = "oa"
+
+
+def alias_note(name: str) -> str | None:
+    """The note a user of an old name should read, or None for a current one."""
+    if name not in ALIASES:
+        return None
+    return (
+        f"note: --policy {name} is now {ALIASES[name]!r}, one policy for every place "
+        f"(docs/results.md); the name {name!r} goes in the next release"
+    )
 
 
 def shipped_policy(name: str) -> Path:
     """The installed file of the shipped policy ``name`` (a key of ``SHIPPED``); it may be
     missing from a broken installation — the loader then says so."""
+    name = ALIASES.get(name, name)
     if name not in SHIPPED:
         raise KeyError(f"no shipped policy {name!r}; shipped: {', '.join(SHIPPED)}")
     return Path(str(resources.files(__name__).joinpath(SHIPPED[name])))
@@ -35,9 +49,9 @@ def resolve_policy(value: str | os.PathLike[str]) -> Path:
     A folder is no policy file: a folder named ``oa`` in the current folder does not hide the
     shipped ``oa`` (``./oa`` still names the folder, for the loader to refuse)."""
     path = Path(value)
-    if not path.is_file() and os.fspath(value) in SHIPPED:
+    if not path.is_file() and (os.fspath(value) in SHIPPED or os.fspath(value) in ALIASES):
         return shipped_policy(os.fspath(value))
     return path
 
 
-__all__ = ["DEFAULT", "SHIPPED", "resolve_policy", "shipped_policy"]
+__all__ = ["ALIASES", "DEFAULT", "SHIPPED", "alias_note", "resolve_policy", "shipped_policy"]

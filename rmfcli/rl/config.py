@@ -101,9 +101,11 @@ class ConfinedConfig:
         q_weight: α of the actor's Q term in this stage (None: ``algo.q_weight``). The
             privileged expert is right where the critic, fitting sparse goals in cluttered
             rock, is not yet: a small α leaves the expert term in charge (DAgger).
-        safety_filter: ``SafetyParams`` fields of the LiDAR safety filter (``rmfcli.safety``)
-            the policy learns behind in this stage ({} = its defaults; None = none). The
-            policy file stores it, so every later flight of the policy applies it too.
+        safety_filter: ``SafetyParams`` fields of the LiDAR safety filter
+            (``rmfcli.layer.filter``) the policy learns behind in this stage, over the code's
+            defaults ({} = the defaults; None = none), and ``detour`` (true or false: whether
+            flight adds the detour). The policy file pins the layer resolved
+            (``rmfcli.layer.settings``), so every later flight applies exactly it.
     """
 
     privileged_expert: bool = True
@@ -114,9 +116,9 @@ class ConfinedConfig:
 
     def __post_init__(self) -> None:
         if self.safety_filter is not None:
-            from rmfcli.safety import SafetyParams
+            from rmfcli.layer.settings import LayerSettings
 
-            SafetyParams.from_dict(self.safety_filter)  # refuses unknown or bad settings
+            LayerSettings.from_legacy(self.safety_filter)  # refuses unknown or bad settings
 
 
 @dataclass(frozen=True)

@@ -9,6 +9,7 @@ from typing import Any
 
 import numpy as np
 
+from rmfcli.layer.settings import LayerSettings
 from rmfcli.rl.config import TrainConfig
 from rmfcli.sim.env import EnvConfig
 
@@ -46,30 +47,32 @@ def env_config(cfg: TrainConfig, stage: int) -> EnvConfig:
     )
 
 
-def _make_env(env_cfg: EnvConfig, safety: dict[str, float] | None = None) -> Any:
+def _make_env(env_cfg: EnvConfig, layer: LayerSettings | None = None) -> Any:
     from rmfcli.sim.env import RmfEnv
 
     env = RmfEnv(config=env_cfg)
-    if safety is None:
+    if layer is None:
         return env
-    from rmfcli.safety import SafetyFilter, SafetyFilterWrapper, SafetyParams
+    from rmfcli.layer.pilot import SafetyFilterWrapper, safety_filter
+    from rmfcli.layer.settings import PilotLimits
 
-    return SafetyFilterWrapper(env, SafetyFilter(env_cfg.features, SafetyParams.from_dict(safety)))
+    limits = PilotLimits(1.0 / env_cfg.decision_hz, env_cfg.accel_limit_mps2)
+    return SafetyFilterWrapper(env, safety_filter(env_cfg.features, layer, limits))
 
 
 def make_vec_env(
-    env_cfg: EnvConfig, num_envs: int, seed: int, safety: dict[str, float] | None = None
+    env_cfg: EnvConfig, num_envs: int, seed: int, layer: LayerSettings | None = None
 ) -> Any:
     """``num_envs`` environments, in subprocesses when more than one, with episode statistics;
-    with ``safety`` (``SafetyParams`` fields), each behind the safety filter the policy will
-    fly with, so that it learns what the filter lets through.
+    with ``layer``, each behind the safety filter the policy will fly with (not the detour:
+    ``rmfcli.layer.pilot``), so that it learns what the filter lets through.
 
     Each subprocess builds its own Open3D scene: it cannot be pickled (MEASURED.md).
     """
     from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecMonitor
 
     fns: list[Callable[[], Any]] = [
-        functools.partial(_make_env, env_cfg, safety) for _ in range(num_envs)
+        functools.partial(_make_env, env_cfg, layer) for _ in range(num_envs)
     ]
     venv = DummyVecEnv(fns) if num_envs == 1 else SubprocVecEnv(fns, start_method="forkserver")
     venv.seed(seed)

@@ -23,13 +23,16 @@ import platform
 from collections.abc import Callable
 from dataclasses import dataclass, fields
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import numpy.typing as npt
 
 from rmfcli.errors import PolicyError, RmfError
 from rmfcli.features import FeatureParams
+
+if TYPE_CHECKING:
+    from rmfcli.layer.settings import LayerSettings
 
 FORMAT = "rmfcli-policy/1"
 METADATA_FILE = "rmfcli.json"
@@ -134,19 +137,7 @@ def check_metadata(metadata: Any, source: str = "policy") -> FeatureParams:
         features = FeatureParams.from_dict(feats)
     except RmfError as err:
         raise PolicyError(f"{source}: metadata features: {err}") from None
-    settings = metadata.get("safety_filter")
-    if settings is not None:
-        from rmfcli.safety import SafetyParams
-
-        if not isinstance(settings, dict):
-            raise PolicyError(
-                f"{source}: metadata safety_filter must be a mapping of settings or null, "
-                f"got {_short(settings)}"
-            )
-        try:
-            SafetyParams.from_dict(settings)
-        except (RmfError, TypeError) as err:
-            raise PolicyError(f"{source}: metadata {err}") from None
+    layer_of(metadata, source)
     task = metadata["task"]
     want = 6 + (features.size if task == "oa" else 1)
     if metadata["observation_size"] != want:
@@ -155,6 +146,34 @@ def check_metadata(metadata: Any, source: str = "policy") -> FeatureParams:
             f"{task} task's {want} ({' + '.join(OBSERVATION_LAYOUT[task])})"
         )
     return features
+
+
+def layer_of(metadata: dict[str, Any], source: str = "policy") -> LayerSettings | None:
+    """The layer a policy flies behind: its pinned ``safety_layer`` (every setting stored);
+    for a file written before layers were pinned, its ``safety_filter`` resolved against
+    today's defaults (``LayerSettings.from_legacy``); None: it flies bare.
+
+    Raises:
+        PolicyError: settings that are not a mapping, unknown, missing or out of range.
+    """
+    from rmfcli.layer.settings import LayerSettings
+
+    try:
+        if metadata.get("safety_layer") is not None:
+            return LayerSettings.from_dict(metadata["safety_layer"])
+        legacy = metadata.get("safety_filter")
+        if legacy is None:
+            return None
+        if not isinstance(legacy, dict):
+            raise PolicyError(
+                f"{source}: metadata safety_filter must be a mapping of settings or null, "
+                f"got {_short(legacy)}"
+            )
+        return LayerSettings.from_legacy(legacy)
+    except (RmfError, TypeError) as err:
+        if isinstance(err, PolicyError):
+            raise
+        raise PolicyError(f"{source}: metadata {err}") from None
 
 
 def _short(value: Any) -> str:
@@ -234,6 +253,7 @@ class Policy:
     module: Any
     metadata: dict[str, Any]
     path: Path
+    variant: str | None = None
 
     @property
     def task(self) -> str:
@@ -321,6 +341,119 @@ def load_policy(path: str | Path) -> Policy:
         policy(np.zeros((1, size), dtype=np.float32))
         policy(np.zeros(size, dtype=np.float32))
     return policy
+
+
+def choose_variant(policy: Policy, sensor_elevation_max_deg: float | None) -> Policy:
+    """The variant of a policy bundle that flies a sensor whose vertical field ends at
+    ``sensor_elevation_max_deg`` (None: the policy's own LiDAR profile): the first of the
+    bundle's ``variants`` whose ``sensor_elevation_below_deg`` lies above it, else the bundle's
+    main actor. A file that is no bundle is its own only variant.
+
+    A bundle is one policy file: the main actor with its metadata, and each other variant's
+    whole policy file stored inside it (``save_bundle``), so one name and one SHA-256 name
+    what flies, and the variant is chosen from the sensor, not by the user.
+
+    Raises:
+        PolicyError: a variant entry that is malformed, or whose file is missing or broken.
+    """
+    variants = policy.metadata.get("variants") or []
+    main = policy.metadata.get("variant")
+    own = policy if policy.variant is not None or main is None else _named(policy, str(main))
+    if sensor_elevation_max_deg is None:
+        return own
+    for entry in variants:
+        below = entry.get("sensor_elevation_below_deg") if isinstance(entry, dict) else None
+        if not (isinstance(below, int | float) and isinstance(entry.get("file"), str)):
+            raise PolicyError(f"{policy.path}: a malformed variant entry {_short(entry)}")
+        if sensor_elevation_max_deg < float(below):
+            return _load_variant(policy, entry)
+    return own
+
+
+def _named(policy: Policy, name: str) -> Policy:
+    return Policy(module=policy.module, metadata=policy.metadata, path=policy.path, variant=name)
+
+
+def _load_variant(bundle: Policy, entry: dict[str, Any]) -> Policy:
+    import io
+
+    import torch
+
+    name = str(entry.get("name", entry["file"]))
+    extra = {METADATA_FILE: ""}
+    outer = {str(entry["file"]): ""}
+    torch.jit.load(str(bundle.path), map_location="cpu", _extra_files=outer)
+    data = outer[str(entry["file"])]
+    if not data:
+        raise PolicyError(f"{bundle.path}: its variant {name!r} is missing from the file")
+    try:
+        module = torch.jit.load(
+            io.BytesIO(data if isinstance(data, bytes) else data.encode()),
+            map_location="cpu",
+            _extra_files=extra,
+        )
+        metadata = json.loads(extra[METADATA_FILE])
+    except Exception as err:  # the variant's bytes are the file's: any failure is the file's
+        raise PolicyError(
+            f"{bundle.path}: its variant {name!r} is no policy ({type(err).__name__})"
+        ) from None
+    check_metadata(metadata, f"{bundle.path} (variant {name})")
+    module.eval()
+    size = int(metadata["observation_size"])
+    _trial_forward(module, size, bundle.path)
+    policy = Policy(module=module, metadata=metadata, path=bundle.path, variant=name)
+    for _ in range(3):  # as load_policy: the profiling executor's first calls
+        policy(np.zeros((1, size), dtype=np.float32))
+    return policy
+
+
+def save_bundle(
+    main: str | Path,
+    main_name: str,
+    variants: list[tuple[str, str | Path, float]],
+    path: str | Path,
+    note: str = "",
+) -> Path:
+    """Write a policy bundle (``choose_variant``): the policy file ``main`` as its main actor
+    (variant ``main_name``) and, for each (name, file, sensor_elevation_below_deg), that whole
+    policy file inside it. Every variant must take the main actor's observation.
+
+    Raises:
+        PolicyError: a file that is no policy, or a variant of another observation.
+    """
+    import torch
+
+    from rmfcli.outputs import atomic_path
+    from rmfcli.provenance import sha256_of
+
+    head = load_policy(main)
+    entries = []
+    extra: dict[str, Any] = {}
+    for name, file, below in variants:
+        other = load_policy(file)
+        other.check_compatible(head.task, head.features, source=f"bundle {main_name}")
+        key = f"variants/{name}.pt"
+        extra[key] = Path(file).read_bytes()
+        entries.append(
+            {
+                "name": name,
+                "file": key,
+                "sha256": sha256_of(file),
+                "sensor_elevation_below_deg": float(below),
+                "stage": other.metadata["stage"],
+            }
+        )
+    metadata = {**head.metadata, "variant": main_name, "variants": entries}
+    if note:
+        metadata["bundle_note"] = note
+    path = Path(path)
+    with atomic_path(path) as tmp:
+        torch.jit.save(
+            head.module,
+            str(tmp),
+            _extra_files={METADATA_FILE: json.dumps(metadata, indent=2), **extra},
+        )
+    return path
 
 
 def _trial_forward(module: Any, size: int, path: Path) -> None:

@@ -26,6 +26,7 @@ import numpy as np
 import yaml
 
 from rmfcli.errors import ConfigError, PolicyError
+from rmfcli.layer.settings import LayerSettings
 from rmfcli.rl.config import TrainConfig, config_from_dict
 
 Log = Callable[[str], None]
@@ -95,7 +96,7 @@ def _export(model: Any, cfg: TrainConfig, env_cfg: Any, stage: int, path: Path) 
             "controller": cfg.controller,
             "algo": cfg.algo.name,
             "lidar_noise": cfg.lidar_noise,
-            "safety_filter": stage_safety_filter(cfg, stage),
+            "safety_layer": _pinned(stage_layer(cfg, stage)),
         },
     )
     return save_policy(module, meta, path)
@@ -190,13 +191,20 @@ def expert_actions(venv: Any, expert: Any, obs: np.ndarray) -> np.ndarray:
     return np.stack(venv.env_method("expert_action")).astype(np.float32)
 
 
-def stage_safety_filter(cfg: TrainConfig, stage: int) -> dict[str, float] | None:
-    """The safety filter ``stage`` learns behind (``ConfinedConfig.safety_filter``): the
-    confined stage's, no other."""
+def stage_layer(cfg: TrainConfig, stage: int) -> LayerSettings | None:
+    """The layer ``stage`` learns behind and its policy flies behind
+    (``ConfinedConfig.safety_filter``, resolved): the confined stage's, no other."""
+    from rmfcli.layer.settings import LayerSettings
     from rmfcli.sim.stages import get_stage
 
     confined = cfg.controller == "oa" and get_stage(stage).confined
-    return cfg.confined.safety_filter if confined else None
+    if not confined or cfg.confined.safety_filter is None:
+        return None
+    return LayerSettings.from_legacy(cfg.confined.safety_filter)
+
+
+def _pinned(layer: LayerSettings | None) -> dict[str, Any] | None:
+    return layer.to_dict() if layer is not None else None
 
 
 def stage_q_weight(cfg: TrainConfig, stage: int) -> float:
@@ -337,7 +345,7 @@ def train(
                 env_cfg,
                 cfg.num_envs,
                 seed=cfg.seed + 7919 * index,
-                safety=stage_safety_filter(cfg, stage),
+                layer=stage_layer(cfg, stage),
             )
             expert = make_expert(cfg, env_cfg)
             stage_steps = cfg.stage_steps(stage)

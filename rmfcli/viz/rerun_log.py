@@ -104,7 +104,7 @@ class NullRecorder:
 
 def feature_points_body(features_m: FloatArray, params: FeatureParams) -> npt.NDArray[np.float32]:
     """(N·K, 3) one point per ``s_pc`` bin at its distance along the bin's centre, {b} (Fig. 6.5)."""
-    from rmfcli.controllers import bin_directions
+    from rmfcli.features import bin_directions
 
     return (bin_directions(params) * np.asarray(features_m, dtype=np.float64)[:, None]).astype(
         np.float32
