@@ -264,11 +264,12 @@ def run_all(quick: bool = False) -> dict[str, Any]:
     result["parallel"] = bench_parallel(episodes=8 if quick else 30, rounds=1 if quick else 2)
     result["sor-workers"] = measure_section("sor-workers", quick)[0]
     result["closed-loop"] = measure_section("closed-loop", quick)[0]
+    result["adversarial"] = measure_section("adversarial", quick)[0]
     return result
 
 
 # The sections `rmfcli bench --only NAME` measures alone; NAME is also the section's JSON key.
-ONLY_SECTIONS = ("parallel", "sor-workers", "closed-loop", "sources")
+ONLY_SECTIONS = ("parallel", "sor-workers", "closed-loop", "sources", "adversarial")
 
 
 def measure_section(name: str, quick: bool = False) -> tuple[dict[str, Any], list[str]]:
@@ -296,6 +297,12 @@ def measure_section(name: str, quick: bool = False) -> tuple[dict[str, Any], lis
 
         section = bench_closed_loop(quick)
         return section, closed_loop_rows(section)
+    if name == "adversarial":
+        from rmfcli.bench_adversarial import bench_adversarial
+        from rmfcli.bench_adversarial import markdown_rows as adversarial_rows
+
+        section = bench_adversarial(episodes=1 if quick else 2, episode_s=10.0 if quick else 30.0)
+        return section, adversarial_rows(section)
     raise ValueError(f"no bench section {name!r}; there are {', '.join(ONLY_SECTIONS)}")
 
 
@@ -424,6 +431,10 @@ def markdown(result: dict[str, Any]) -> str:
         from rmfcli.bench_closed_loop import markdown_rows as closed_loop_rows
 
         lines += ["## Long replays and maps of recordings (rmfcli/bench_closed_loop.py)", "", *closed_loop_rows(result["closed-loop"]), ""]  # fmt: skip
+    if "adversarial" in result:
+        from rmfcli.bench_adversarial import markdown_rows as adversarial_rows
+
+        lines += ["## The safety layer against pilots that try to crash (rmfcli/bench_adversarial.py)", *adversarial_rows(result["adversarial"]), ""]  # fmt: skip
     data = result.get("data")
     if data:
         lines += ["## Recorded data", ""]

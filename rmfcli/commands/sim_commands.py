@@ -91,7 +91,7 @@ def demo(policy_path: Path | None, record_path: Path) -> None:
 @click.option("--quick", is_flag=True, help="Fewer repeats (for a smoke test).")
 @click.option(
     "--only",
-    type=click.Choice(["parallel", "sor-workers", "closed-loop", "sources"]),  # bench.ONLY_SECTIONS
+    type=click.Choice(["parallel", "sor-workers", "closed-loop", "sources", "adversarial"]),
     default=None,
     help="Measure this section alone; its figures replace that section of the --out JSON "
     "(the others stay as they were measured) and the Markdown is written from the result.",
