@@ -5,11 +5,12 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
+from pathlib import Path
 
 import numpy as np
 import pytest
 
-from rmfcli.errors import ConfigError
+from rmfcli.errors import ConfigError, PolicyError
 from rmfcli.features import FeatureParams
 from rmfcli.layer.adversaries import adversary
 from rmfcli.layer.filter import SafetyParams
@@ -109,3 +110,15 @@ def test_a_pilot_that_tries_to_crash_is_kept_off_the_rock(name: str) -> None:
             env.close()
     assert outcomes[False].collision
     assert not outcomes[True].collision
+
+
+def test_a_bundles_variant_extracts_as_a_policy_of_its_own(tmp_path: Path) -> None:
+    from rmfcli.rl.policy_file import extract_variant, layer_of, load_policy
+
+    out = extract_variant(shipped_policy("oa"), "stage4", tmp_path / "stage4.pt")
+    policy = load_policy(out)
+    assert policy.metadata["stage"] == 4
+    assert layer_of(policy.metadata) == layer_of(load_policy(shipped_policy("oa")).metadata)
+    with pytest.raises(PolicyError, match="no variant 'nope'.*confined, stage4"):
+        extract_variant(shipped_policy("oa"), "nope", tmp_path / "x.pt")
+    assert not (tmp_path / "x.pt").exists()

@@ -10,7 +10,7 @@ from typing import TYPE_CHECKING, Any
 import click
 
 from rmfcli.commands import options as opt
-from rmfcli.commands.base import cli, fail, output_folder, user_errors
+from rmfcli.commands.base import cli, fail, output_file, output_folder, user_errors
 
 if TYPE_CHECKING:
     from rmfcli.parallel import Failure
@@ -413,6 +413,33 @@ def _summary(results: list, out: Path) -> None:
 @cli.group()
 def policy() -> None:
     """Inspect policy files."""
+
+
+@policy.command(
+    "extract",
+    help="Write one variant of a policy bundle (`policy info` lists them) as a policy file of "
+    "its own: to train from it (`train --init`) or fly it alone.\n\n"
+    f"PATH is a policy file, or a shipped policy's name: {opt.SHIPPED_POLICIES}.",
+)
+@click.argument("path", type=opt.POLICY)
+@click.option("--variant", "variant", required=True, help="The variant's name.")
+@click.option(
+    "-o",
+    "--out",
+    "out",
+    type=click.Path(dir_okay=False, path_type=Path),
+    required=True,
+    callback=output_file(".pt"),
+    help="The policy file to write.",
+)
+@user_errors
+def policy_extract(path: Path, variant: str, out: Path) -> None:
+    from rmfcli.outputs import check_distinct
+    from rmfcli.rl.policy_file import extract_variant
+
+    check_distinct({"PATH": path}, {"--out": out})
+    extract_variant(path, variant, out)
+    click.echo(f"wrote {out} (variant {variant} of {path})")
 
 
 @policy.command(

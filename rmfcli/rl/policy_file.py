@@ -407,6 +407,37 @@ def _load_variant(bundle: Policy, entry: dict[str, Any]) -> Policy:
     return policy
 
 
+def extract_variant(bundle: str | Path, name: str, path: str | Path) -> Path:
+    """Write variant ``name`` of a policy bundle as the policy file it was bundled from
+    (``save_bundle`` stores it whole): to train from it (``train --init``) or fly it alone.
+
+    Raises:
+        PolicyError: no such variant (naming those there are), or a broken bundle.
+    """
+    from rmfcli.outputs import atomic_path
+
+    policy = load_policy(bundle)
+    entries = [e for e in policy.metadata.get("variants") or [] if isinstance(e, dict)]
+    names = [str(policy.metadata.get("variant", "the main actor"))] + [
+        str(e.get("name")) for e in entries
+    ]
+    chosen = [e for e in entries if e.get("name") == name]
+    if not chosen:
+        raise PolicyError(
+            f"{bundle}: no variant {name!r} inside it to extract (variants: {', '.join(names)})"
+        )
+    _load_variant(policy, chosen[0])  # checked like any policy before it is written
+    import torch
+
+    outer = {str(chosen[0]["file"]): ""}
+    torch.jit.load(str(policy.path), map_location="cpu", _extra_files=outer)
+    data = outer[str(chosen[0]["file"])]
+    path = Path(path)
+    with atomic_path(path) as tmp:
+        Path(tmp).write_bytes(data if isinstance(data, bytes) else data.encode())
+    return path
+
+
 def save_bundle(
     main: str | Path,
     main_name: str,
