@@ -119,6 +119,6 @@ def test_a_bundles_variant_extracts_as_a_policy_of_its_own(tmp_path: Path) -> No
     policy = load_policy(out)
     assert policy.metadata["stage"] == 4
     assert layer_of(policy.metadata) == layer_of(load_policy(shipped_policy("oa")).metadata)
-    with pytest.raises(PolicyError, match="no variant 'nope'.*confined, stage4"):
+    with pytest.raises(PolicyError, match=r"no variant 'nope'.*confined, stage4"):
         extract_variant(shipped_policy("oa"), "nope", tmp_path / "x.pt")
     assert not (tmp_path / "x.pt").exists()
