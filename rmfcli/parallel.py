@@ -29,10 +29,14 @@ import multiprocessing as mp
 import os
 import signal
 import socket
+import sys
+import tempfile
+import threading
 from collections import deque
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from multiprocessing.connection import Connection, wait
+from pathlib import Path
 from typing import Any, Generic, TypeVar
 
 from rmfcli.errors import ConfigError
@@ -45,6 +49,8 @@ R = TypeVar("R")
 # unreachable (ray.init itself retries an unreachable address for minutes).
 CONNECT_TIMEOUT_S = 10.0
 RAY_AUTO = "auto"
+# How long an interrupted run waits for its cancelled Ray tasks to end.
+CANCEL_WAIT_S = 10.0
 
 
 @dataclass(frozen=True)
@@ -290,6 +296,182 @@ def check_ray_address(address: str) -> None:
         ) from None
 
 
+# What a Ray driver would otherwise print into the user's terminal, or do to its signals: the
+# C++ core's failure-signal handler (absl's, which takes SIGTERM too and prints a stack dump for
+# it), the C++ core's informational lines (a new authentication token, gRPC reconnects).
+RAY_QUIET = {"RAY_DISABLE_FAILURE_SIGNAL_HANDLER": "1"}
+LOOPBACK = "127.0.0.1"
+
+
+@contextlib.contextmanager
+def _ray_keeps_off_signals() -> Iterator[None]:
+    """While Ray starts: SIGTERM held back, and this program's SIGINT and SIGTERM handlers put
+    back after.
+
+    ``ray.init`` replaces the SIGTERM handler with its own (``sys.exit``) and its C++ core
+    installs a failure handler over it: a SIGTERM then ended rmfcli with Ray's stack dump and
+    exit 134, or 1, instead of one line and 143. And the daemons of a local cluster (GCS,
+    raylet) start in this process group, so the SIGTERM that a job scheduler, ``timeout`` or a
+    terminal sends to the whole group killed them at once, and the driver waited a minute for
+    them before Ray aborted it. A blocked signal stays blocked in every process started while
+    it is (daemons and, through the raylet, workers), so they let it pass, as Ray itself makes
+    them let SIGINT pass; ``_shutdown`` stops them. A SIGTERM sent meanwhile is delivered when
+    the block ends, to this program's own handler.
+    """
+    main = threading.current_thread() is threading.main_thread()
+    handlers = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)} if main else {}
+    mask = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGTERM})
+    try:
+        yield
+    except SystemExit as err:
+        # A thread started before the block took the SIGTERM, and Ray's handler ran for it
+        # (``sys.exit(15)``): it goes to this program's handler instead.
+        own = handlers.get(signal.SIGTERM)
+        if err.code == signal.SIGTERM and callable(own):
+            own(signal.SIGTERM, None)
+        raise
+    finally:
+        for signum, handler in handlers.items():
+            if handler is not None:
+                signal.signal(signum, handler)
+        signal.pthread_sigmask(signal.SIG_SETMASK, mask)
+
+
+@contextlib.contextmanager
+def _stderr_aside() -> Iterator[None]:
+    """File descriptor 2 into a discarded file while Ray starts: its C++ core writes there, not
+    through Python (the authentication token it made, the first time on a machine); what goes
+    wrong is raised, and said in one line (``connect_ray``)."""
+    sys.stderr.flush()
+    saved = os.dup(2)
+    try:
+        with tempfile.TemporaryFile() as aside:
+            os.dup2(aside.fileno(), 2)
+            try:
+                yield
+            finally:
+                sys.stderr.flush()
+                os.dup2(saved, 2)
+    finally:
+        os.close(saved)
+
+
+@contextlib.contextmanager
+def _interrupts_kept() -> Iterator[None]:
+    """In the block, Ctrl-C and SIGTERM come out as the exceptions this program's handlers
+    raise for them, not as Ray's: a wait in Ray's C++ core that a handler interrupts ends in a
+    plain ``KeyboardInterrupt`` of Ray's own, so a SIGTERM (``rmfcli.cli``'s ``Terminated``) was
+    reported as a Ctrl-C, exit 130 instead of 143. The handlers are wrapped to keep what they
+    raise, and the first of it is raised again in place of Ray's."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    raised: list[BaseException] = []
+
+    def keeping(handler: Callable[[int, Any], Any]) -> Callable[[int, Any], Any]:
+        def on_signal(signum: int, frame: Any) -> Any:
+            try:
+                return handler(signum, frame)
+            except BaseException as err:
+                raised.append(err)
+                raise
+
+        return on_signal
+
+    wrapped: dict[signal.Signals, Any] = {}
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        handler = signal.getsignal(sig)
+        if callable(handler):
+            wrapped[sig] = (handler, keeping(handler))
+            signal.signal(sig, wrapped[sig][1])
+    try:
+        yield
+    except KeyboardInterrupt as err:
+        if raised and err is not raised[0]:
+            raise raised[0] from None
+        raise
+    finally:
+        for sig, (handler, wrapper) in wrapped.items():
+            # A handler that changed itself meanwhile (SIGTERM ignored after the first) stays.
+            if signal.getsignal(sig) is wrapper:
+                signal.signal(sig, handler)
+
+
+def _descendants() -> dict[int, str]:
+    """``{pid: start time}`` of every process below this one (Linux's /proc; none elsewhere)."""
+    children: dict[int, list[tuple[int, str]]] = {}
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            text = stat.read_text()
+        except OSError:  # gone meanwhile
+            continue
+        rest = text[text.rindex(")") + 2 :].split()  # state, ppid, …; the 20th: start time
+        children.setdefault(int(rest[1]), []).append((int(stat.parent.name), rest[19]))
+    found: dict[int, str] = {}
+    todo = [os.getpid()]
+    while todo:
+        for pid, start in children.get(todo.pop(), []):
+            if pid not in found:
+                found[pid] = start
+                todo.append(pid)
+    return found
+
+
+def _kill_started(before: dict[int, str]) -> None:
+    """SIGKILL to every process started below this one since ``before`` (a
+    ``_descendants()``): each is stopped first, until no new one appears, so that none starts
+    another, nor is orphaned out of reach, meanwhile."""
+    stopped: dict[int, str] = {}
+    while True:
+        new = {p: t for p, t in _descendants().items() if before.get(p) != t and p not in stopped}
+        if not new:
+            break
+        for pid, start in new.items():
+            _kill_if(pid, start, signal.SIGSTOP)
+        stopped.update(new)
+    for pid, start in stopped.items():
+        _kill_if(pid, start, signal.SIGKILL)
+
+
+def _kill_if(pid: int, start: str, signum: int) -> None:
+    """``signum`` to ``pid`` if it is still the process that started at ``start`` (not a new
+    one on a reused pid)."""
+    try:
+        text = Path(f"/proc/{pid}/stat").read_text()
+        if text[text.rindex(")") + 2 :].split()[19] == start:
+            os.kill(pid, signum)
+    except (OSError, ValueError, IndexError):  # gone meanwhile
+        pass
+
+
+def _shutdown(ray: Any, before: dict[int, str]) -> None:
+    """``ray.shutdown()``, and every process Ray started here since ``before`` (a
+    ``_descendants()``) gone with it.
+
+    They let SIGTERM pass (``_ray_keeps_off_signals``), so Ray's second of grace for each kind
+    of process (``Node.kill_all_processes(allow_graceful=True)``) would add seconds to every
+    run: they are stopped at once. And the raylet's agents (dashboard, runtime environments),
+    which it would have stopped on a SIGTERM, outlive a raylet stopped so: what is left is
+    killed here.
+    """
+    started = {pid: t for pid, t in _descendants().items() if before.get(pid) != t}
+    node = getattr(getattr(ray, "_private", None), "worker", None)
+    node = getattr(node, "_global_node", None)
+    kill = getattr(node, "kill_all_processes", None)
+    if callable(kill):
+
+        def at_once(*args: Any, **kwargs: Any) -> Any:
+            return kill(*args, **{**kwargs, "allow_graceful": False})
+
+        node.kill_all_processes = at_once  # type: ignore[union-attr]
+    try:
+        ray.shutdown()
+    finally:
+        # Orphaned by now, so no descendants any more: each is looked up by its pid.
+        for pid, start in started.items():
+            _kill_if(pid, start, signal.SIGKILL)
+
+
 @contextlib.contextmanager
 def connect_ray(address: str, num_cpus: int | None = None) -> Iterator[Any]:
     """The ``ray`` module, connected for the duration of the block.
@@ -303,29 +485,45 @@ def connect_ray(address: str, num_cpus: int | None = None) -> Iterator[Any]:
         ConfigError: the address is malformed or unreachable, or Ray refuses it.
     """
     check_ray_address(address)
+    for name, value in RAY_QUIET.items():
+        os.environ.setdefault(name, value)  # read when ray is imported: before it
     import ray
 
     if ray.is_initialized():
-        yield ray
+        with _interrupts_kept():
+            yield ray
         return
+    before = _descendants()
     options: dict[str, Any] = {
         "logging_level": logging.WARNING,
         # Workers' stdout (pybullet's build-time banner) must not mix into this one's tables.
         "log_to_driver": False,
     }
     try:
-        try:
-            ray.init(address=address, **options)
-        except ConnectionError:
-            if address != RAY_AUTO:
-                raise
-            ray.init(num_cpus=num_cpus or cpu_count(), include_dashboard=False, **options)
+        with _ray_keeps_off_signals(), _stderr_aside():
+            try:
+                ray.init(address=address, **options)
+            except ConnectionError:
+                if address != RAY_AUTO:
+                    raise
+                ray.init(
+                    num_cpus=num_cpus or cpu_count(),
+                    include_dashboard=False,
+                    # A cluster of this one process's own: reachable from this machine only.
+                    _node_ip_address=LOOPBACK,
+                    **options,
+                )
     except (ConnectionError, RuntimeError, ValueError) as err:
         raise ConfigError(f"--ray {address}: {_describe(err)}") from None
-    try:
-        yield ray
-    finally:
+    except BaseException:  # stopped while it started: what it started goes too, at once
+        _kill_started(before)
         ray.shutdown()
+        raise
+    try:
+        with _interrupts_kept():
+            yield ray
+    finally:
+        _shutdown(ray, before)
 
 
 def _run_ray(
@@ -360,9 +558,13 @@ def _run_ray(
                     if on_done is not None:
                         on_done(Done(i, outcome))
         finally:
-            for ref in running:  # interrupted: stop what is still flying
+            if running:  # interrupted: stop what is still flying, and wait until it has
+                for ref in running:
+                    with contextlib.suppress(Exception):
+                        ray.cancel(ref, force=True)
+                # so that no task writes on once the caller tidies up (a sweep's run folders)
                 with contextlib.suppress(Exception):
-                    ray.cancel(ref, force=True)
+                    ray.wait(list(running), num_returns=len(running), timeout=CANCEL_WAIT_S)
     return [r if r is not None else Failure("never run") for r in results]
 
 

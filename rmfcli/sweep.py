@@ -21,6 +21,7 @@ why; the summary's means are over the runs that finished, and it says how many d
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import io
 import itertools
@@ -46,6 +47,8 @@ OWN_OPTIONS = {"seed": "--seeds", "stages": "--stage", "controller": "--task", "
 MAX_RUNS = 256
 # What a task sends back besides its evaluations: the run's small files (no checkpoint, no logs).
 RETURNED_FILES = ("config.yaml", "epochs.csv", "policy.pt", "curves.png", "train.log")
+# What a sweep writes into its folder besides the runs (``write_summary``).
+SUMMARY_FILES = ("sweep.json", "sweep.md", "curves.png")
 
 
 @dataclass(frozen=True)
@@ -165,7 +168,10 @@ def apply(cfg: TrainConfig, values: dict[str, Any]) -> TrainConfig:
     try:
         return config_from_dict(data)
     except (TypeError, ValueError) as err:
-        raise ConfigError(f"--set {', '.join(values)}: {err}") from None
+        message = str(err)
+        if message.startswith(tuple(values)):  # it names the key itself
+            raise ConfigError(f"--set {message}") from None
+        raise ConfigError(f"--set {', '.join(values)}: {message}") from None
 
 
 def _open_dict(path: list[str]) -> bool:
@@ -326,6 +332,7 @@ def run_sweep(
     ``task`` is what a worker calls for a run (``train_task``; a test passes its own).
     """
     check_runs(runs, out)
+    created = not out.exists()
     out.mkdir(parents=True, exist_ok=True)
     cpus = max(1.0, float(runs[0].config.num_envs)) if runs else 1.0
     if ray_address is None:
@@ -339,19 +346,60 @@ def run_sweep(
         if on_done is not None:
             on_done(runs[d.index], d.outcome)
 
-    outcomes = run_tasks(
-        task,
-        SweepJob(out.resolve()),
-        list(runs),
-        workers=workers or 0,
-        ray_address=ray_address,
-        isolate=True,
-        cpus_per_task=cpus,
-        on_done=finished,
-    )
-    summary = summarise(runs, outcomes, time.perf_counter() - t0)
-    write_summary(out, summary, outcomes)
+    try:
+        outcomes = run_tasks(
+            task,
+            SweepJob(out.resolve()),
+            list(runs),
+            workers=workers or 0,
+            ray_address=ray_address,
+            isolate=True,
+            cpus_per_task=cpus,
+            on_done=finished,
+        )
+        summary = summarise(runs, outcomes, time.perf_counter() - t0)
+        write_summary(out, summary, outcomes)
+    except BaseException:
+        tidy_stopped(runs, out, created)
+        raise
     return summary
+
+
+def tidy_stopped(runs: Sequence[SweepRun], out: Path, created: bool) -> None:
+    """What a stopped sweep leaves: each run that has a checkpoint (it resumes with ``rmfcli
+    train --resume OUT/RUN``), less the leftovers of checkpoints cut short; nothing of a run
+    without one, nor half a summary; ``out`` itself only if it held something before.
+
+    The runs' workers are gone by now (``run_tasks`` ends them before it returns or raises:
+    a local worker is joined, a Ray task waited for after its cancellation), so nothing
+    writes into a folder while it goes. A run stopped by a signal in a worker tidies itself
+    (``rmfcli.rl.train``); one killed there — a Ray task is cancelled with force — cannot.
+    """
+    import shutil
+
+    for name in SUMMARY_FILES:
+        (out / name).unlink(missing_ok=True)
+    for run in runs:
+        folder = out / run.name
+        checkpoint = folder / "checkpoint"
+        if not (checkpoint / "state.json").is_file():
+            shutil.rmtree(folder, ignore_errors=True)
+        else:
+            current = checkpoint.resolve()
+            for part in folder.glob(".checkpoint.*"):
+                if part.resolve() != current:
+                    if part.is_dir() and not part.is_symlink():
+                        shutil.rmtree(part, ignore_errors=True)
+                    else:
+                        part.unlink(missing_ok=True)
+        for parent in [folder.parent, *folder.parent.parents]:  # a grid point's folder
+            if parent == out or out not in parent.parents:
+                break
+            with contextlib.suppress(OSError):
+                parent.rmdir()  # only when empty
+    if created:
+        with contextlib.suppress(OSError):
+            out.rmdir()
 
 
 def _stats(values: list[float]) -> dict[str, float | None]:
@@ -449,9 +497,10 @@ def write_summary(
         for o in outcomes
         if not isinstance(o, Failure) and "epochs.csv" in o["files"]
     }
-    write_json(out / "sweep.json", summary)
-    write_text(out / "sweep.md", markdown(summary))
-    plot_sweep_curves(summary, curves, out / "curves.png")
+    json_name, md_name, curves_name = SUMMARY_FILES
+    write_json(out / json_name, summary)
+    write_text(out / md_name, markdown(summary))
+    plot_sweep_curves(summary, curves, out / curves_name)
 
 
 def _epochs(text: str) -> list[dict[str, float]]:

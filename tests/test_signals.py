@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import os
+import random
+import re
 import signal
 import subprocess
 import sys
@@ -121,3 +124,111 @@ def test_sigterm_inside_a_finaliser_still_stops_the_command() -> None:
     assert res.stderr == "rmfcli: error: terminated (SIGTERM)\n"
     assert "went on" not in res.stdout
     assert time.monotonic() - t0 < 25
+
+
+# -- SIGTERM under --ray ------------------------------------------------------------------------
+# A local Ray cluster's daemons start in rmfcli's process group: a SIGTERM sent to the group
+# (``timeout``, a job scheduler) once killed them under the driver, which then hung a minute and
+# died with Ray's stack dump (exit 134); sent to rmfcli alone, Ray's own handler gave exit 1.
+
+RMFCLI = [sys.executable, "-m", "rmfcli"]
+
+
+def _session_processes(sid: int) -> list[str]:
+    """The processes still alive in session ``sid`` (the command and whatever it started)."""
+    alive = []
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            text = stat.read_text()
+        except OSError:
+            continue
+        name, fields = text[text.index("(") + 1 : text.rindex(")")], text[text.rindex(")") + 2 :]
+        state, session = fields.split()[0], int(fields.split()[3])
+        if session == sid and state != "Z":
+            alive.append(f"{stat.parent.name} {name}")
+    return alive
+
+
+def _sigterm_at(args: list[str], delay: float, to_group: bool) -> tuple[int | None, str]:
+    """Run rmfcli ``args`` in a session of its own, SIGTERM it (or its whole process group)
+    after ``delay`` s; its exit status (None: it had finished before) and stderr. Every
+    process it started must be gone within 15 s of its exit."""
+    proc = subprocess.Popen(
+        [*RMFCLI, *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        start_new_session=True,
+    )  # fmt: skip
+    try:
+        proc.wait(timeout=delay)
+        return None, proc.communicate()[1]
+    except subprocess.TimeoutExpired:
+        pass
+    if to_group:
+        os.killpg(proc.pid, signal.SIGTERM)
+    else:
+        proc.send_signal(signal.SIGTERM)
+    _, stderr = proc.communicate(timeout=60)
+    deadline = time.monotonic() + 15
+    while _session_processes(proc.pid) and time.monotonic() < deadline:
+        time.sleep(0.2)
+    left = _session_processes(proc.pid)
+    assert not left, (delay, to_group, left, stderr[-2000:])
+    return proc.returncode, stderr
+
+
+def _check_one_line(code: int | None, stderr: str, own: str) -> None:
+    """Exit 143 and, besides rmfcli's own progress lines (``own``, a regex), only its one
+    line: no Ray dump, log line or traceback."""
+    assert code == 143, stderr[-3000:]
+    lines = stderr.strip().splitlines()
+    assert lines[-1] == "rmfcli: error: terminated (SIGTERM)", stderr[-3000:]
+    assert all(re.match(own, line) for line in lines[:-1]), stderr[-3000:]
+
+
+def _moments(name: str, lo: float, hi: float, n: int = 5) -> list[tuple[float, bool]]:
+    seed = int(os.environ.get("RMFCLI_SIGNAL_SEED", random.randrange(2**32)))
+    rng = random.Random(seed)
+    print(f"{name}: RMFCLI_SIGNAL_SEED={seed}")
+    # Sent to the process alone and to its whole group, alternately.
+    return [(rng.uniform(lo, hi), k % 2 == 1) for k in range(n)]
+
+
+def test_sigterm_under_ray_evaluate_is_143_one_line_and_no_output(tmp_path: Path) -> None:
+    out = tmp_path / "out"
+    out.mkdir()
+    args = ["evaluate", "--policy", "oa", "--world", "straight", "--episodes", "2",
+            "--ray", "auto", "--json", str(out / "e.json")]  # fmt: skip
+    stopped = 0
+    for delay, to_group in _moments("evaluate", 0.5, 9.0):
+        code, stderr = _sigterm_at(args, delay, to_group)
+        if code is None:  # it finished first: a moment too late, not a failure
+            (out / "e.json").unlink()
+            continue
+        _check_one_line(code, stderr, r"(flying \d+ episode|\d+/\d+ episodes flown)")
+        assert list(out.iterdir()) == [], (delay, to_group)
+        stopped += 1
+    assert stopped >= 4
+
+
+def test_sigterm_under_ray_train_seeds_leaves_only_resumable_runs(tmp_path: Path) -> None:
+    from rmfcli.rl.train import _load_run
+
+    args = ["train", "--stage", "1", "--steps", "300", "--demo-steps", "0", "--eval-episodes",
+            "0", "--checkpoint-steps", "100", "--no-progress", "--seeds", "0,1", "--ray", "auto"]  # fmt: skip
+    stopped = 0
+    for k, (delay, to_group) in enumerate(_moments("train", 1.0, 14.0)):
+        out = tmp_path / f"sweep-{k}"
+        code, stderr = _sigterm_at([*args, "--out", str(out)], delay, to_group)
+        if code is None:
+            assert (out / "sweep.json").is_file()
+            continue
+        _check_one_line(code, stderr, r"$^")  # nothing else on stderr
+        stopped += 1
+        if not out.exists():
+            continue
+        assert not (out / "sweep.json").exists() and not (out / "sweep.md").exists()
+        for run in out.iterdir():
+            assert run.name in ("seed-0", "seed-1"), run
+            _load_run(run)  # raises unless it resumes
+            hidden = [p.name for p in run.iterdir() if p.name.startswith(".")]
+            assert hidden == [(run / "checkpoint").resolve().name], hidden
+    assert stopped >= 4

@@ -114,7 +114,7 @@ def test_set_values_are_typed_and_checked_like_the_config() -> None:
         apply(cfg, {"algo.learning_rat": 1e-3})
     with pytest.raises(ConfigError, match="expected int"):
         apply(cfg, {"expert.demo_steps": 0.5})
-    with pytest.raises(ConfigError, match="num-envs"):
+    with pytest.raises(ConfigError, match="num_envs must be a whole number"):
         apply(cfg, {"num_envs": 0})
     with pytest.raises(ConfigError, match="use --seeds"):
         parse_grid(["seed=1,2"])
@@ -141,3 +141,109 @@ def test_bad_sweep_input_is_one_line(tmp_path: Path, args: list[str], expected: 
     lines = res.stderr.strip().splitlines()
     assert len(lines) == 1 and expected in lines[0], res.stderr
     assert not (tmp_path / "s").exists()
+
+
+# -- numbers checked wherever they enter (issue 23) ---------------------------------------------
+
+SET_OUT_OF_LIMITS = [
+    ("algo.learning_rate=nan", "algo.learning_rate must be a finite number in (0 … 1]"),
+    ("algo.learning_rate=-1", "algo.learning_rate must be a finite number in (0 … 1]"),
+    ("algo.learning_rate=inf", "algo.learning_rate must be a finite number in (0 … 1]"),
+    ("algo.learning_rate=1e-3,nan", "got nan"),  # one bad point of a grid: no run starts
+    ("algo.batch_size=0", "algo.batch_size must be a whole number in [1 …"),
+    ("algo.gamma=2", "algo.gamma must be a finite number in [0 … 1]"),
+    ("algo.tau=0", "algo.tau"),
+    ("algo.net_arch=[64,0]", "algo.net_arch's widths"),
+    ("algo.net_arch=[]", "algo.net_arch must be 1 …"),
+    ("expert.demo_noise_std=-1", "expert.demo_noise_std"),
+    ("reward_scale.goal=.nan", "reward_scale.goal"),
+    ("confined.q_weight=inf", "confined.q_weight"),
+    ("steps_per_stage.1=0", "steps_per_stage.1 must be a whole number"),
+    ("lidar_noise.range_std_m=nan", "range_std_m must be a finite number in [0 … 1]"),
+    ("lidar_noise.dropout_prob=1.5", "dropout_prob"),
+    ("lidar_noise.colour=1", "unknown key(s) colour in lidar_noise"),
+    ("confined.randomisation.force_max_n=inf", "force_max_n"),
+    ("features.sectors=0", "sectors must be ≥ 1"),
+    ("num_envs=0", "num_envs must be a whole number in [1 … 64]"),
+    ("eval_episodes=-1", "eval_episodes"),
+]
+
+
+@pytest.mark.parametrize(
+    ("item", "expected"), SET_OUT_OF_LIMITS, ids=[i for i, _ in SET_OUT_OF_LIMITS]
+)
+def test_a_set_value_out_of_its_limits_is_one_line_before_any_work(
+    tmp_path: Path, item: str, expected: str
+) -> None:
+    # They once started the run (exit 1 later) or trained on (exit 0): NaN passes every
+    # comparison, and the algorithm's section had no checks at all.
+    res = CliRunner().invoke(cli, ["train", *TINY, "--out", str(tmp_path / "s"), "--set", item])
+    assert res.exit_code == 2, res.output
+    lines = res.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("rmfcli: error: --set "), res.stderr
+    assert expected in lines[0], lines[0]
+    assert not (tmp_path / "s").exists()
+
+
+def test_the_options_and_the_config_share_one_limit_each() -> None:
+    """At and around each end of its range, an option takes a value exactly when the config
+    (so --set and a config file) does."""
+    import click
+
+    from rmfcli import limits
+    from rmfcli.commands import options as opt
+
+    shared = {"seed": opt.SEED, "steps": opt.STEPS, "num_envs": opt.NUM_ENVS,
+              "eval_episodes": opt.EVAL_EPISODES, "checkpoint_steps": opt.STEPS}  # fmt: skip
+    for key, option in shared.items():
+        limit = limits.TRAIN[key]
+        for value in (int(limit.lo) - 1, int(limit.lo), int(limit.hi), int(limit.hi) + 1):
+            try:
+                option.convert(value, None, None)
+                by_option = True
+            except click.BadParameter:
+                by_option = False
+            try:
+                preset_config("default", "oa", (1,), **{key: value})
+                by_config = True
+            except ConfigError:
+                by_config = False
+            assert by_option == by_config == limit.admits(value), (key, value)
+    for field, noise in opt.NOISE_LIMITS.values():
+        limit = limits.LIDAR_NOISE[field]
+        assert (noise.min, noise.max, noise.min_open) == (limit.lo, limit.hi, limit.lo_open)
+
+
+@pytest.mark.parametrize(
+    ("edit", "expected"),
+    [
+        ({"algo": {"learning_rate": float("nan")}}, "algo.learning_rate must be"),
+        ({"algo": {"batch_size": True}}, "algo.batch_size must be a whole number"),
+        ({"algo": {"gamma": "0.9"}}, "algo.gamma must be a finite number"),
+        ({"steps_per_stage": {1: "x"}}, "steps_per_stage.1 must be a whole number"),
+        ({"lidar_noise": [1, 2]}, "lidar_noise must be a mapping"),
+        ({"num_envs": 10**400}, "num_envs must be a whole number"),
+    ],
+)
+def test_a_config_file_out_of_its_limits_does_not_resume(
+    tmp_path: Path, edit: dict[str, Any], expected: str
+) -> None:
+    import yaml
+
+    run = tmp_path / "run"
+    (run / "checkpoint").mkdir(parents=True)
+    data = preset_config("default", "oa", (1,)).to_dict()
+    for key, value in edit.items():
+        if isinstance(value, dict) and isinstance(data.get(key), dict):
+            data[key] = {**data[key], **value}
+        else:
+            data[key] = value
+    (run / "config.yaml").write_text(yaml.safe_dump(data))
+    (run / "checkpoint" / "state.json").write_text('{"stage": 1, "num_timesteps": 10}')
+    before = sorted(p.name for p in run.rglob("*"))
+    res = CliRunner().invoke(cli, ["train", "--resume", str(run), "--no-progress"])
+    assert res.exit_code == 2, res.output
+    lines = res.stderr.strip().splitlines()
+    assert len(lines) == 1 and f"--resume {run}: config.yaml: " in lines[0], res.stderr
+    assert expected in lines[0], lines[0]
+    assert sorted(p.name for p in run.rglob("*")) == before

@@ -16,18 +16,21 @@ from typing import Any
 
 import click
 
+from rmfcli import limits
+from rmfcli.limits import (  # noqa: F401  (re-exported: options.MAX_STEPS and the like)
+    MAX_DEMO_STEPS,
+    MAX_EPISODES,
+    MAX_MIST_RANGE_M,
+    MAX_NUM_ENVS,
+    MAX_RANGE_NOISE_M,
+    MAX_STEPS,
+    SEED_MAX,
+)
 from rmfcli.policies import SHIPPED
 
-# Seeds: numpy's legacy seeding (stable-baselines3, gymnasium's spaces) takes 0 … 2³² − 1; a
-# run derives more seeds from its own by adding to it, so half that range is left to them.
-SEED_MAX = 2**31 - 1
-# More episodes than this per world is weeks of flying, not an evaluation.
-MAX_EPISODES = 10_000
-# 10⁸ RL steps: about a month at the 40–70 steps/s of a 2-core machine.
-MAX_STEPS = 100_000_000
+# The limits that a configuration file and --set share with the options (seeds, episodes,
+# steps, environments, demonstrations, LiDAR noise) are rmfcli.limits': written once, there.
 MAX_EPOCHS = MAX_STEPS // 2000
-MAX_NUM_ENVS = 64
-MAX_DEMO_STEPS = 10_000_000
 # Worker processes of one machine (evaluate, train --seeds): more than any machine's cores.
 MAX_WORKERS = 1024
 # Seeds of one sweep: rmfcli.sweep.MAX_RUNS, the most runs a sweep takes (a test keeps them equal).
@@ -48,15 +51,11 @@ MAX_STACKS = 90
 MAX_FEATURE_RANGE_M = 1_000.0
 # The synthetic mine's route is a lap of about 146 s; a longer flight flies it again.
 MAX_DURATION_S = 3_600.0
-# LiDAR corruption (--lidar-noise): a range error above 1 m or returns from beyond 100 m are
-# no sensor's.
-MAX_RANGE_NOISE_M = 1.0
 # Map voxels (rmfcli.mapping.MIN_VOXEL_M / MAX_VOXEL_M, kept light: a test keeps them equal):
 # finer than 1 cm is below any LiDAR's noise, coarser than 10 m says nothing an RMF could use.
 MIN_VOXEL_M = 0.01
 MAX_VOXEL_M = 10.0
 MAX_FIDELITY_EVERY = 10_000
-MAX_MIST_RANGE_M = 100.0
 
 
 class Real(click.FloatRange):
@@ -163,13 +162,24 @@ def count(lo: int, hi: int) -> click.IntRange:
     return click.IntRange(lo, hi)
 
 
-SEED = count(0, SEED_MAX)
-EPISODES = count(1, MAX_EPISODES)
-EVAL_EPISODES = count(0, MAX_EPISODES)
-STEPS = count(1, MAX_STEPS)
+def whole_of(limit: limits.Limit) -> click.IntRange:
+    """The option type of a whole-number limit of ``rmfcli.limits``."""
+    lo, hi = int(limit.lo), int(limit.hi)
+    return click.IntRange(lo, hi, min_open=limit.lo_open, max_open=limit.hi_open)
+
+
+def real_of(limit: limits.Limit) -> Real:
+    """The option type of a real-number limit of ``rmfcli.limits``."""
+    return Real(limit.lo, limit.hi, lo_open=limit.lo_open, hi_open=limit.hi_open)
+
+
+SEED = whole_of(limits.SEED)
+EPISODES = whole_of(limits.EPISODES)
+EVAL_EPISODES = whole_of(limits.EVAL_EPISODES)
+STEPS = whole_of(limits.STEPS)
 EPOCHS = count(1, MAX_EPOCHS)
-NUM_ENVS = count(1, MAX_NUM_ENVS)
-DEMO_STEPS = count(0, MAX_DEMO_STEPS)
+NUM_ENVS = whole_of(limits.NUM_ENVS)
+DEMO_STEPS = whole_of(limits.DEMO_STEPS)
 WORKERS = count(1, MAX_WORKERS)
 CLOUD_EVERY = count(1, MAX_CLOUD_EVERY)
 SOR_K = count(1, MAX_SOR_K)
@@ -189,10 +199,13 @@ FIDELITY_EVERY = count(1, MAX_FIDELITY_EVERY)
 # --lidar-noise KEY=VALUE: the key's LidarNoise field and its limits (checked in
 # ``fly_commands.parse_lidar_noise``, where the text is taken apart).
 NOISE_LIMITS: dict[str, tuple[str, Real]] = {
-    "range": ("range_std_m", Real(0.0, MAX_RANGE_NOISE_M)),
-    "dropout": ("dropout_prob", Real(0.0, 1.0)),
-    "mist": ("spurious_prob", Real(0.0, 1.0)),
-    "mist-range": ("spurious_max_range_m", Real(0.0, MAX_MIST_RANGE_M, lo_open=True)),
+    key: (name, real_of(limits.LIDAR_NOISE[name]))
+    for key, name in (
+        ("range", "range_std_m"),
+        ("dropout", "dropout_prob"),
+        ("mist", "spurious_prob"),
+        ("mist-range", "spurious_max_range_m"),
+    )
 }
 
 

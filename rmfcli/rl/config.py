@@ -14,6 +14,7 @@ from typing import Any, Literal
 
 import yaml
 
+from rmfcli import limits
 from rmfcli.errors import ConfigError
 
 Preset = Literal["default", "thesis"]
@@ -54,6 +55,17 @@ class AlgoConfig:
     expert_weight: float = 1.0
     q_weight: float = 0.25
 
+    def __post_init__(self) -> None:
+        limits.check_fields("algo.", self, limits.ALGO)
+        arch = self.net_arch
+        if not isinstance(arch, tuple) or not 1 <= len(arch) <= limits.MAX_LAYERS:
+            shown = f"{arch!r}"[:60]
+            raise ConfigError(
+                f"algo.net_arch must be 1 … {limits.MAX_LAYERS} hidden layer widths, got {shown}"
+            )
+        for width in arch:
+            limits.LAYER_WIDTH.check("algo.net_arch's widths", width)
+
 
 @dataclass(frozen=True)
 class ExpertConfig:
@@ -72,6 +84,9 @@ class ExpertConfig:
     bc_epochs: int = 30
     critic_warmup_updates: int = 2000
 
+    def __post_init__(self) -> None:
+        limits.check_fields("expert.", self, limits.EXPERT)
+
 
 @dataclass(frozen=True)
 class RewardScale:
@@ -86,6 +101,9 @@ class RewardScale:
     dense: float = 0.1
     goal: float = 1.0
     collision: float = 10.0
+
+    def __post_init__(self) -> None:
+        limits.check_fields("reward_scale.", self, limits.REWARD_SCALE)
 
 
 @dataclass(frozen=True)
@@ -115,6 +133,13 @@ class ConfinedConfig:
     safety_filter: dict[str, float] | None = None
 
     def __post_init__(self) -> None:
+        from rmfcli.sim.lidar import LidarNoise
+        from rmfcli.sim.randomisation import Randomisation
+
+        if self.q_weight is not None:
+            limits.WEIGHT.check("confined.q_weight", self.q_weight)
+        _fields_of(LidarNoise, self.lidar_noise, "confined.lidar_noise")
+        _fields_of(Randomisation, self.randomisation, "confined.randomisation")
         if self.safety_filter is not None:
             from rmfcli.layer.settings import LayerSettings
 
@@ -170,14 +195,14 @@ class TrainConfig:
                     f"unknown {word} {s!r} for the {self.controller} controller; "
                     f"{word}s are {', '.join(map(str, valid))}"
                 )
-        if self.steps is not None and self.steps <= 0:
-            raise ConfigError(f"--steps must be a positive number of steps, got {self.steps}")
-        if self.num_envs < 1:
-            raise ConfigError(f"--num-envs must be ≥ 1, got {self.num_envs}")
-        if self.eval_episodes < 0:
-            raise ConfigError(f"eval episodes must be ≥ 0, got {self.eval_episodes}")
-        if self.checkpoint_steps <= 0:
-            raise ConfigError("checkpoint_steps must be > 0")
+        limits.check_fields("", self, limits.TRAIN)
+        for stage, steps in self.steps_per_stage.items():
+            limits.STEPS.check(f"steps_per_stage.{stage}", steps)
+        from rmfcli.features import FeatureParams
+        from rmfcli.sim.lidar import LidarNoise
+
+        _fields_of(FeatureParams, self.features, "features")
+        _fields_of(LidarNoise, self.lidar_noise, "lidar_noise")
 
     def stage_steps(self, stage: int) -> int:
         """RL steps of ``stage``: --steps, else the preset's per-stage budget."""
@@ -198,6 +223,26 @@ class TrainConfig:
 
     def to_yaml(self) -> str:
         return yaml.safe_dump(self.to_dict(), sort_keys=False)
+
+
+def _fields_of(cls: type, data: Any, where: str) -> Any:
+    """``cls(**data)`` — a settings class whose own checks refuse bad values — for a mapping
+    of the config that holds its fields; what is no such mapping, or names no field of it, is
+    a ``ConfigError`` naming ``where``."""
+    if not isinstance(data, dict):
+        raise ConfigError(f"{where} must be a mapping of settings, got {data!r}"[:160])
+    known = {f.name for f in fields(cls)}
+    unknown = sorted(map(str, set(data) - known))
+    if unknown:
+        raise ConfigError(
+            f"unknown key(s) {', '.join(unknown)} in {where}; known: {', '.join(sorted(known))}"
+        )
+    try:
+        return cls(**data)
+    except ConfigError as err:
+        raise ConfigError(f"{where}: {err}") from None
+    except (TypeError, ValueError) as err:  # a value of the wrong kind reached a comparison
+        raise ConfigError(f"{where}: {err}") from None
 
 
 def _build(cls: type, data: dict[str, Any], where: str) -> Any:
@@ -228,8 +273,11 @@ def config_from_dict(data: dict[str, Any]) -> TrainConfig:
     if "stages" in data:
         data["stages"] = tuple(data["stages"])
     if "steps_per_stage" in data:
+        # Keys are stage numbers (YAML may give them as text); the values' limits are the
+        # config's own check.
         data["steps_per_stage"] = {
-            int(k): int(v) for k, v in (data["steps_per_stage"] or {}).items()
+            int(k) if isinstance(k, str) and k.isdigit() else k: v
+            for k, v in (data["steps_per_stage"] or {}).items()
         }
     cfg: TrainConfig = _build(TrainConfig, data, "the config")
     return cfg

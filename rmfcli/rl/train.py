@@ -285,7 +285,9 @@ def _load_run(out: Path) -> tuple[TrainConfig, dict[str, Any]]:
         data.pop("resolved", None)
         cfg = config_from_dict(data)
         state = json.loads(state_path.read_text())
-    except (yaml.YAMLError, json.JSONDecodeError, AttributeError) as err:
+    except ConfigError as err:  # a value out of its limits (rmfcli.limits), an unknown key
+        raise ConfigError(f"--resume {out}: {cfg_path.name}: {err}") from None
+    except (yaml.YAMLError, json.JSONDecodeError, AttributeError, TypeError, ValueError) as err:
         raise ConfigError(
             f"--resume {out}: unreadable run files ({err.__class__.__name__})"
         ) from None

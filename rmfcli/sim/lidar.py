@@ -138,12 +138,9 @@ class LidarNoise:
     spurious_max_range_m: float = 2.0
 
     def __post_init__(self) -> None:
-        if self.range_std_m < 0:
-            raise ConfigError(f"LiDAR range noise must be ≥ 0 m, got {self.range_std_m}")
-        for name in ("dropout_prob", "spurious_prob"):
-            value = getattr(self, name)
-            if not 0.0 <= value <= 1.0:
-                raise ConfigError(f"LiDAR {name} must be in [0, 1], got {value}")
+        from rmfcli.limits import LIDAR_NOISE, check_fields
+
+        check_fields("LiDAR noise ", self, LIDAR_NOISE)
 
     @property
     def enabled(self) -> bool:
