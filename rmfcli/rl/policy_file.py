@@ -307,11 +307,18 @@ def load_policy(path: str | Path) -> Policy:
     """
     import torch
 
+    from rmfcli.policies import SHIPPED
+
     path = Path(path)
+    if path.is_dir():
+        raise PolicyError(
+            f"{path}: a folder, not a policy file (give its policy.pt, or name a shipped one: "
+            f"{', '.join(SHIPPED)})"
+        )
     if not path.is_file():
         raise PolicyError(
             f"{path}: no such policy file (train one with `rmfcli train`, or name a shipped "
-            "one: oa, tracking)"
+            f"one: {', '.join(SHIPPED)})"
         )
     # A 2-layer MLP on one observation: intra-op threads only add synchronisation (measured
     # 23 µs a call on one thread against 7.7 ms on two while the other core was busy).

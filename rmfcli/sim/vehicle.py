@@ -164,11 +164,16 @@ class AccelerationController:
         ty = iy * (-g.attitude * ery - g.rate * wy) + (ix - iz) * wz * wx
         tz = iz * (-g.attitude * erz - g.rate * wz) + (iy - ix) * wx * wy
         # u = Bᵀ(BBᵀ)⁻¹τ (Eq. 2.7), saturated, then the wrench those rotor speeds really give.
-        want = (thrust, tx, ty, tz)
+        # Written out: at 240 Hz the generator expressions this replaces were a fifth of a
+        # tunnel step (docs/benchmarks.md); the sums are the same, term by term, in order.
         lo, hi = self._u_min, self._u_max
-        u = [min(max(sum(row[k] * want[k] for k in range(4)), lo), hi) for row in self._b_pinv_rows]
+        u = [
+            min(max(r0 * thrust + r1 * tx + r2 * ty + r3 * tz, lo), hi)
+            for r0, r1, r2, r3 in self._b_pinv_rows
+        ]
         self._u = u
-        t, tx, ty, tz = (sum(row[k] * u[k] for k in range(4)) for row in self._b_rows)
+        u0, u1, u2, u3 = u
+        t, tx, ty, tz = (r0 * u0 + r1 * u1 + r2 * u2 + r3 * u3 for r0, r1, r2, r3 in self._b_rows)
         return t, (tx, ty, tz)
 
     @property
