@@ -58,7 +58,8 @@ class Limit:
         """``[0 … 5]``, ``(0 … 1]``: the range as the docs write it."""
 
         def number(x: float) -> str:
-            return f"{x:,}" if isinstance(x, int) else f"{x:,g}"
+            whole = isinstance(x, int) or (float(x).is_integer() and abs(x) >= 1000)
+            return f"{int(x):,}" if whole else f"{x:,g}"
 
         lo = "(" if self.lo_open else "["
         hi = ")" if self.hi_open else "]"
@@ -154,4 +155,18 @@ def check_fields(section: str, obj: Any, limits: dict[str, Limit]) -> None:
             limit.check(f"{section}{name}", value)
 
 
-__all__ = ["Limit", "check_fields", "whole"]
+def config_limits_markdown() -> str:
+    """The table of the training configuration's limits (docs/cli.md): the keys of
+    ``--print-config``, as ``--set`` and a run's ``config.yaml`` name them."""
+    rows = [("steps_per_stage.N", STEPS), ("algo.net_arch (each width)", LAYER_WIDTH)]
+    for section, table in (("", TRAIN), ("algo.", ALGO), ("expert.", EXPERT),
+                           ("reward_scale.", REWARD_SCALE), ("lidar_noise.", LIDAR_NOISE)):  # fmt: skip
+        rows += [(f"{section}{name}", limit) for name, limit in table.items()]
+    rows.append(("confined.q_weight", WEIGHT))
+    lines = ["| key | range | kind |", "|---|---|---|"]
+    kinds = {True: "whole number", False: "number"}
+    lines += [f"| `{key}` | {limit} | {kinds[limit.integer]} |" for key, limit in rows]
+    return "\n".join(lines)
+
+
+__all__ = ["Limit", "check_fields", "config_limits_markdown", "whole"]

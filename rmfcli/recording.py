@@ -196,6 +196,7 @@ def load_recording(
     """
     from rmfcli.bags.pipelines import resolve_poses, wants_odometry
     from rmfcli.bags.reader import stitch_paths
+    from rmfcli.bags.records import BlindScans
     from rmfcli.sources import open_source
 
     warnings: list[str] = []
@@ -248,10 +249,17 @@ def load_recording(
             )
         T_world_body = make_transform(poses.quaternions[keep], poses.positions[keep])
         T = T_world_body @ poses.T_body_sensor
-    blind = int((counts[keep] == 0).sum())
-    if blind:
-        empty = int(no_records[keep].sum())
-        warnings.append(_blind_scans_warning(str(bag_path), blind, empty, int(keep.sum())))
+    blind = BlindScans(
+        total=int(keep.sum()),
+        blind=int((counts[keep] == 0).sum()),
+        empty=int(no_records[keep].sum()),
+    ).warning(
+        str(bag_path),
+        some="the RMF sees nothing there",
+        every="the replay flies blind, and its clearance and would-be collisions mean nothing",
+    )
+    if blind is not None:
+        warnings.append(blind)
     planner: FloatArray | None = None
     if paths and not static:
         frames = {p.frame_id for p in paths}
@@ -303,16 +311,6 @@ def _recorded_in_estimate(recorded: Any) -> FloatArray:
     first = T[int(np.argmax(ok))]
     rel = recorded.T_body_sensor @ np.linalg.inv(first) @ T
     return np.asarray(rel[:, :3, 3])
-
-
-def _blind_scans_warning(source: str, blind: int, empty: int, total: int) -> str:
-    what = f"{empty} empty, {blind - empty} with only NaN, infinite or (0, 0, 0) points"
-    if blind == total:
-        return (
-            f"{source}: none of the {total} scans holds a valid point ({what}): the replay "
-            "flies blind, and its clearance and would-be collisions mean nothing"
-        )
-    return f"{source}: {blind} of {total} scans hold no valid point ({what}); the RMF sees nothing there"
 
 
 def _cut_at(path: FloatArray, last_position: FloatArray) -> FloatArray:

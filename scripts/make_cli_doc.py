@@ -11,6 +11,7 @@ import click
 
 from rmfcli.cli import cli
 from rmfcli.commands.options import limits_markdown
+from rmfcli.limits import config_limits_markdown
 
 INTRO = """# Command-line reference
 
@@ -51,6 +52,15 @@ What every command checks before any work (`rmfcli/outputs.py`, `rmfcli/commands
   in the current folder does not hide the shipped policy (`./NAME` names the folder).
 - **Nothing to fly is no success.** `evaluate` refuses a world whose every waypoint lies within
   the goal radius of its spawn (the map of a static recording) rather than report it flown.
+- **Signals under Ray.** With `--ray` (`evaluate`, `train --seeds`/`--set`) SIGTERM is exit 143
+  and one line, as without it, whether it reaches rmfcli alone or its whole process group
+  (`timeout`, a job scheduler): Ray's own handlers (its `sys.exit`, its C++ core's stack dump)
+  are kept off rmfcli's signals and terminal, the local cluster's daemons let the group's
+  SIGTERM pass and are stopped by rmfcli, and nothing Ray started here is left running. A
+  stopped sweep leaves only the runs that can resume (`train --resume OUT/RUN`).
+- **Data that is not what it claims.** A poses file's rotations must be rotations, an Ouster
+  metadata's geometry a sensor's, and scans with no valid point are counted and warned about
+  by `inspect`, `filter`, `features` and `replay` alike (docs/data.md, "What is checked").
 
 ## Limits of the numeric options
 
@@ -59,6 +69,18 @@ Every number an option takes is checked before any work (`rmfcli/commands/option
 value outside it is one line and exit code 2. Each option's `--help` below shows its range too.
 Waypoint files (`replay --waypoints`) hold at most 10,000 waypoints, each within 1,000 m of the
 first recorded pose on every axis; world files have their own limits (docs/worlds.md).
+
+"""
+
+CONFIG_LIMITS = """
+### Limits of the training configuration
+
+The training configuration has the same limits wherever a number enters it — an option, a
+`train --set KEY=V1,V2` value, or the `config.yaml` of a run that `train --resume` reads
+again (`rmfcli/limits.py`, where each is written once; the options above that set the same
+field take their range from there). A value outside them is one line and exit code 2 before
+any run starts; so is an unknown key, in the config's free-form mappings (`lidar_noise`,
+`features`, `confined.randomisation`) too, whose values their own settings check.
 
 """
 
@@ -75,7 +97,7 @@ def walk(command: click.Command, path: list[str]) -> list[tuple[str, str]]:
 
 
 def main() -> None:
-    parts = [INTRO + limits_markdown() + "\n"]
+    parts = [INTRO + limits_markdown() + "\n" + CONFIG_LIMITS + config_limits_markdown() + "\n"]
     for name, text in walk(cli, ["rmfcli"]):
         parts += [f"## `{name}`", "", "```text", text.rstrip(), "```", ""]
     Path("docs/cli.md").write_text("\n".join(parts))

@@ -1,9 +1,10 @@
 """Property-based fuzzing of the readers of outside input (hypothesis): the PointCloud2 decoder,
-the waypoint-file reader, the policy-metadata check and the world-file loader. Every input
-either works or raises an ``RmfError`` subclass — never another exception — within the
-per-example deadline.
+the waypoint-file reader, the policy-metadata check, the world-file loader, the poses-file
+reader, the Ouster metadata's geometry check, the frames-folder reader and ``train --set``.
+Every input either works — and what it gives is within the checks' own limits — or raises an
+``RmfError`` subclass, never another exception, within the per-example deadline.
 
-The budget keeps the whole file within about 30 s on the 2-core CI machine and draws the same
+The budget keeps the whole file within about 40 s on the 2-core CI machine and draws the same
 inputs each run; ``RMFCLI_FUZZ_EXAMPLES=20000`` searches longer with fresh ones (hypothesis
 prints the failing input and how to reproduce it).
 """
@@ -454,3 +455,258 @@ MESH_SIGN_BUG = (
 def test_a_point_outside_a_closed_outward_mesh_is_outside_it() -> None:
     world = parse_world(MESH_SIGN_BUG, "w.yaml")
     assert world.spawn == (10.0, 10.0, 1.5)
+
+
+# -- poses files (issue 23) ---------------------------------------------------------------------
+
+# The readers added by issue 23 share a quarter of the budget each: the file stays within 60 s.
+QUARTER = settings(BUDGET, max_examples=max(1, _EXAMPLES // 4))
+
+
+@st.composite
+def rotations(draw: st.DrawFn) -> np.ndarray:
+    """A rotation (from a random unit quaternion), perhaps broken: scaled, mirrored, rounded,
+    zeroed or perturbed, or any nine numbers."""
+    match draw(st.integers(min_value=0, max_value=6)):
+        case 0:
+            return np.asarray(draw(st.lists(HOSTILE_FLOAT, min_size=9, max_size=9))).reshape(3, 3)
+        case 1:
+            return np.zeros((3, 3))
+    q = np.asarray(draw(st.lists(st.floats(-1, 1), min_size=4, max_size=4)))
+    q[3] += 1e-3  # never all zero
+    w, x, y, z = q / np.linalg.norm(q)
+    R = np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+        ]
+    )
+    match draw(st.integers(min_value=0, max_value=4)):
+        case 1:
+            R = R * draw(st.floats(0.9, 1.1))
+        case 2:
+            R = R @ np.diag([1.0, 1.0, -1.0])
+        case 3:
+            R = R + draw(st.floats(-1e-2, 1e-2))
+        case 4:
+            R = np.round(R, draw(st.integers(min_value=1, max_value=9)))
+    return R
+
+
+HOSTILE_FLOAT = st.one_of(
+    st.floats(allow_nan=True, allow_infinity=True), st.sampled_from([0.0, 1e308, -1e-308, 1.0])
+)
+
+
+@st.composite
+def kitti_lines(draw: st.DrawFn) -> str:
+    if draw(st.integers(min_value=0, max_value=5)) == 0:
+        return draw(LINE)  # any text
+    R = draw(rotations())
+    t = draw(st.lists(HOSTILE_FLOAT, min_size=3, max_size=3))
+    values = np.hstack([R, np.asarray(t)[:, None]]).ravel().tolist()
+    if draw(st.integers(min_value=0, max_value=9)) == 0:
+        values = values[: draw(st.integers(min_value=0, max_value=13))]
+    sep = draw(st.sampled_from([" ", ",", "\t", "  "]))
+    return sep.join(draw(st.sampled_from(["{:.9g}", "{!r}", "{:.3e}"])).format(v) for v in values)
+
+
+@QUARTER
+@given(lines=st.lists(kitti_lines(), max_size=6), expected=st.none() | st.integers(0, 7))
+def test_poses_file_reader_gives_rotations_or_a_bag_error(
+    tmp_path_factory: pytest.TempPathFactory, lines: list[str], expected: int | None
+) -> None:
+    from rmfcli.errors import BagError
+    from rmfcli.sources.poses_file import ROTATION_TOL, read_kitti_poses
+
+    path = tmp_path_factory.mktemp("poses") / "poses.txt"
+    path.write_text("\n".join(lines), encoding="utf-8", errors="surrogatepass")
+    try:
+        T = read_kitti_poses(path, expected=expected)
+    except RmfError as err:
+        assert isinstance(err, BagError) and "\n" not in str(err)
+        return
+    assert T.ndim == 3 and T.shape[1:] == (4, 4) and len(T) >= 1 and np.isfinite(T).all()
+    assert expected is None or len(T) == expected
+    R = T[:, :3, :3]
+    assert np.abs(np.einsum("fji,fjk->fik", R, R) - np.eye(3)).max() <= ROTATION_TOL
+    assert np.abs(np.linalg.det(R) - 1).max() <= ROTATION_TOL
+
+
+# -- Ouster metadata's sensor geometry ----------------------------------------------------------
+
+
+def _array(shape: tuple[int, ...], elements: st.SearchStrategy[float]) -> st.SearchStrategy[Any]:
+    size = int(np.prod(shape))
+    return st.lists(elements, min_size=size, max_size=size).map(
+        lambda v: np.asarray(v, dtype=np.float64).reshape(shape)
+    )
+
+
+ANGLE = st.one_of(st.floats(-100, 100), HOSTILE_FLOAT, st.sampled_from([90.0, -90.0, 180.0, 500.0]))
+
+
+@st.composite
+def geometries(draw: st.DrawFn) -> dict[str, Any]:
+    beams = draw(st.sampled_from([1, 16, 64]))
+    shape = draw(st.sampled_from([(beams,), (beams,), (beams - 1,), (beams, 1), ()]))
+    T = np.eye(4)
+    T[:3, :3] = draw(rotations())
+    T[:3, 3] = draw(
+        st.lists(st.one_of(st.floats(-2000, 2000), HOSTILE_FLOAT), min_size=3, max_size=3)
+    )
+    if draw(st.integers(min_value=0, max_value=5)) == 0:
+        T[3] = draw(_array((4,), HOSTILE_FLOAT))
+    lidar = draw(st.sampled_from([T, T, T[:3], T.ravel(), "x", None]))
+    return {
+        "altitudes": draw(_array(shape, ANGLE) | st.sampled_from(["x", None, [[1, 2], [3]]])),
+        "azimuths": draw(_array((beams,), ANGLE)),
+        "beam_origin_mm": draw(st.one_of(st.floats(-10, 200), HOSTILE_FLOAT, st.just("x"))),
+        "lidar_to_sensor": lidar,
+        "beams": beams,
+        "where": "m.json",
+    }
+
+
+@QUARTER
+@given(geometries())
+def test_ouster_geometry_check_passes_what_a_sensor_has_or_raises_a_bag_error(
+    geometry: dict[str, Any],
+) -> None:
+    from rmfcli.errors import BagError
+    from rmfcli.sources.ouster import MAX_BEAM_ORIGIN_MM, MAX_LIDAR_OFFSET_MM, check_sensor_geometry
+    from rmfcli.sources.poses_file import ROTATION_TOL
+
+    try:
+        check_sensor_geometry(**geometry)
+    except RmfError as err:
+        assert (
+            isinstance(err, BagError) and str(err).startswith("m.json: ") and "\n" not in str(err)
+        )
+        return
+    alt = np.asarray(geometry["altitudes"], dtype=np.float64)
+    assert alt.shape == (geometry["beams"],) and (np.abs(alt) <= 90).all()
+    assert (np.abs(np.asarray(geometry["azimuths"])) <= 180).all()
+    assert 0 <= float(geometry["beam_origin_mm"]) <= MAX_BEAM_ORIGIN_MM
+    T = np.asarray(geometry["lidar_to_sensor"], dtype=np.float64)
+    assert T.shape == (4, 4) and np.isfinite(T).all() and (T[3] == [0, 0, 0, 1]).all()
+    R = T[:3, :3]
+    assert (
+        np.abs(R.T @ R - np.eye(3)).max() <= ROTATION_TOL
+        and abs(np.linalg.det(R) - 1) <= ROTATION_TOL
+    )
+    assert (np.abs(T[:3, 3]) <= MAX_LIDAR_OFFSET_MM).all()
+
+
+# -- folders of frames ----------------------------------------------------------------------------
+
+FRAME_NAMES = st.one_of(
+    st.integers(min_value=0, max_value=10**19).map(str),
+    st.sampled_from(["1673400472.138", "1673400472.1", "0.0", "a", "frame_7", "1e3", "-1", "٣"]),
+    st.text(string.ascii_letters + string.digits + "._-", min_size=1, max_size=12),
+)
+
+
+@st.composite
+def frame_folders(draw: st.DrawFn) -> list[tuple[str, bytes]]:
+    """Up to 4 ``.bin`` frames: float32 records (hostile values among them), or any bytes."""
+    frames = []
+    for name in draw(st.lists(FRAME_NAMES, min_size=1, max_size=4, unique=True)):
+        if draw(st.booleans()):
+            n = draw(st.integers(min_value=0, max_value=6))
+            values = draw(
+                st.lists(
+                    st.floats(width=32, allow_nan=True, allow_infinity=True),
+                    min_size=4 * n,
+                    max_size=4 * n,
+                )
+            )
+            data = np.asarray(values, dtype="<f4").tobytes()
+        else:
+            data = draw(st.binary(max_size=70))
+        frames.append((name, data))
+    return frames
+
+
+@QUARTER
+@given(frames=frame_folders(), rate=st.none() | st.sampled_from([10.0, 0.5]), poses=st.booleans())
+# Found by this test: a name of a time past int64 nanoseconds raised numpy's OverflowError.
+@example(frames=[("9223372036854775808", b"")], rate=None, poses=False)
+@example(frames=[("99999999999999", b""), ("99999999999998", b"")], rate=None, poses=False)
+def test_frames_folder_reader_gives_finite_clouds_or_a_bag_error(
+    tmp_path_factory: pytest.TempPathFactory,
+    frames: list[tuple[str, bytes]],
+    rate: float | None,
+    poses: bool,
+) -> None:
+    from rmfcli.errors import BagError
+    from rmfcli.sources.frames import FramesSource
+
+    folder = tmp_path_factory.mktemp("frames")
+    for name, data in frames:
+        (folder / f"{name}.bin").write_bytes(data)
+    if poses:
+        (folder / "poses.txt").write_text("1 0 0 0 0 1 0 0 0 0 1 0\n" * len(frames))
+    try:
+        src = FramesSource(folder, rate_hz=rate)
+        clouds = list(src.clouds())
+        described = src.describe()
+    except RmfError as err:
+        assert isinstance(err, BagError) and "\n" not in str(err)
+        return
+    assert len(clouds) == len(frames) == described["frames"]
+    stamps = [c.stamp_ns for c in clouds]
+    assert stamps == sorted(set(stamps))  # increasing
+    for cloud in clouds:
+        assert cloud.points.dtype == np.float32 and cloud.points.shape[1] == 3
+        assert np.isfinite(cloud.points).all() and (cloud.points != 0).any(axis=1).all()
+        assert cloud.layout.height * cloud.layout.width >= len(cloud.points)
+
+
+# -- --set ------------------------------------------------------------------------------------------
+
+SET_KEYS = st.sampled_from(
+    [
+        *("algo.learning_rate", "algo.batch_size", "algo.gamma", "algo.tau", "algo.net_arch"),
+        *("algo.buffer_size", "algo.n_steps", "algo.name", "expert.demo_steps"),
+        *("expert.demo_noise_std", "reward_scale.goal", "confined.q_weight", "steps_per_stage.1"),
+        *("lidar_noise.range_std_m", "lidar_noise.dropout_prob", "features.sectors"),
+        *("confined.randomisation.latency_max", "num_envs", "steps", "eval_episodes", "seed"),
+        *("algo", "algo.nope", "stages", "x.y.z", "steps_per_stage.9", ""),
+    ]
+)
+SET_VALUES = st.one_of(
+    NUMBER_TEXT,
+    st.sampled_from(["1e-3", "256", "0.98", "[64,64]", "[0]", "[]", "true", "td3", "{a: 1}", "~"]),
+    st.text(string.printable, max_size=10),
+)
+
+
+@QUARTER
+@given(st.lists(st.tuples(SET_KEYS, st.lists(SET_VALUES, min_size=1, max_size=2)), max_size=3))
+# Found by this test: an integer past a float's range raised Randomisation's OverflowError.
+@example([("confined.randomisation.latency_max", ["9" * 400])])
+@example([("algo.learning_rate", ["nan"]), ("algo.gamma", ["2"])])
+def test_set_gives_configs_within_the_limits_or_a_config_error(
+    items: list[tuple[str, list[str]]],
+) -> None:
+    from rmfcli import limits
+    from rmfcli.rl.config import preset_config
+    from rmfcli.sweep import parse_grid, plan
+
+    texts = [f"{key}={','.join(values)}" for key, values in items]
+    try:
+        runs = plan(preset_config("default", "oa", (1,)), [0], parse_grid(texts))
+    except RmfError as err:
+        assert isinstance(err, ConfigError) and "\n" not in str(err)
+        return
+    for run in runs:
+        cfg = run.config
+        for section, table in (("", limits.TRAIN), ("algo", limits.ALGO), ("expert", limits.EXPERT),
+                               ("reward_scale", limits.REWARD_SCALE)):  # fmt: skip
+            obj = getattr(cfg, section) if section else cfg
+            for name, limit in table.items():
+                value = getattr(obj, name)
+                assert value is None or limit.admits(value), (section, name, value)
+        assert all(limits.STEPS.admits(v) for v in cfg.steps_per_stage.values())

@@ -247,3 +247,12 @@ def test_a_config_file_out_of_its_limits_does_not_resume(
     assert len(lines) == 1 and f"--resume {run}: config.yaml: " in lines[0], res.stderr
     assert expected in lines[0], lines[0]
     assert sorted(p.name for p in run.rglob("*")) == before
+
+
+def test_every_config_limit_is_in_the_cli_reference() -> None:
+    from rmfcli.limits import config_limits_markdown
+
+    table = config_limits_markdown()
+    assert "nan" not in table.lower() and "algo.learning_rate` | (0 … 1]" in table
+    doc = (Path(__file__).parents[1] / "docs" / "cli.md").read_text()
+    assert table in doc, "docs/cli.md is stale: run .venv/bin/python scripts/make_cli_doc.py"

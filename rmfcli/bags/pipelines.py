@@ -25,6 +25,7 @@ from rmfcli.bags.records import (
     POSE_TYPES,
     TFMESSAGE,
     VELODYNE_SCAN,
+    BlindScans,
     SensorPoses,
 )
 from rmfcli.bags.writer import BagCopy, check_output_name
@@ -217,7 +218,29 @@ def inspect_source(src: Source, poses_mode: str = "recorded") -> dict[str, Any]:
     if frame is not None and "error" not in out["poses"]:
         recorded = src.sensor_poses(frame, [], None)
         out["poses"]["use"] = describe_choice(poses_mode, recorded)
+    out["warnings"] = _inspect_warnings(out)
     return out
+
+
+def _inspect_warnings(info: dict[str, Any]) -> list[str]:
+    """What inspect, which decodes one cloud of each topic, can tell of scans with no valid
+    point: that first cloud's (and, of a frames folder, its files of 0 bytes); the commands
+    that go through every scan count them all (``BlindScans``)."""
+    warnings = []
+    for c in info["clouds"]:
+        where = f"{info['file']}: {c['topic']}"
+        if "error" in c:
+            warnings.append(f"{where}: its first cloud cannot be decoded ({c['error']})")
+        elif c.get("first_valid_points") == 0:
+            warnings.append(
+                f"{where}: its first scan holds no valid point (empty, or only NaN, infinite "
+                "or (0, 0, 0) points); filter, features and replay count every such scan"
+            )
+    empty = (info.get("sensor") or {}).get("empty_files")
+    if empty:
+        frames = info["sensor"]["frames"]
+        warnings.append(f"{info['file']}: {empty} of {frames} frame files are empty (0 bytes)")
+    return warnings
 
 
 def resolve_poses(
@@ -273,9 +296,11 @@ def write_poses(
     topic = src.cloud_topic(cloud_topic)
     total = src.cloud_count(topic)
     stamps: list[int] = []
+    blind = BlindScans()
     odo = None
     frame = ""
     for cloud in src.clouds(topic, keep_fields=False):
+        blind.add(cloud)
         if not stamps:
             frame = cloud.frame_id
             odo = wants_odometry(src, mode, frame, pose_topic)
@@ -285,6 +310,11 @@ def write_poses(
         progress(len(stamps), total)
     if not stamps:
         raise BagError(f"{src.path}: topic {topic} has no messages")
+    warning = blind.warning(
+        str(src.path),
+        some="the poses estimated from the LiDAR (--poses auto) see nothing there",
+        every="no pose can be estimated from the LiDAR (--poses auto)",
+    )
     poses = resolve_poses(src, mode, frame, stamps, pose_topic, odo)
     if not poses.valid.any():
         raise BagError(f"{src.path}: no poses to write ({poses.source}); try --poses auto")
@@ -300,6 +330,8 @@ def write_poses(
         "world_frame": poses.world_frame,
         "poses": int(ok.sum()),
         "scans": len(stamps),
+        "empty_scans": blind.blind,
+        "warnings": [warning] if warning and odo is not None else [],
     }
 
 
@@ -342,6 +374,7 @@ def filter_bag(
     check_output_name(bag, out)
     total = bag.topics[topic].count
     scans: list[dict[str, Any]] = []
+    blind = BlindScans()
     arrays: dict[str, list[Any]] = {"stamps": [], "kept": [], "removed": []}
     frame = ""
     with contextlib.ExitStack() as stack:
@@ -369,6 +402,7 @@ def filter_bag(
                     copy.write(raw)
                 continue
             frame = cloud.frame_id
+            blind.add(cloud)
             res = _scan_row(cloud, scan, scans)
             kept_pts = cloud.points[res.keep]
             removed_pts = cloud.points[~res.keep]
@@ -395,7 +429,7 @@ def filter_bag(
             _save_filtered_npz(tmp_out, arrays, frame, params)
         recorder.close()
     return _filter_report(
-        bag.path, out, "npz" if npz else bag.format, topic, params, workers, scans
+        bag.path, out, "npz" if npz else bag.format, topic, params, workers, scans, blind
     )
 
 
@@ -411,6 +445,7 @@ def _filter_to_npz(
     """``filter_bag`` for clouds that were never PointCloud2 messages: .npz output only."""
     total = src.cloud_count(topic)
     scans: list[dict[str, Any]] = []
+    blind = BlindScans()
     arrays: dict[str, list[Any]] = {"stamps": [], "kept": [], "removed": []}
     frame = ""
     with contextlib.ExitStack() as stack:
@@ -426,6 +461,7 @@ def _filter_to_npz(
         for cloud, scan in stream:
             assert scan is not None  # every record is a cloud
             frame = cloud.frame_id
+            blind.add(cloud)
             res = _scan_row(cloud, scan, scans)
             kept_pts, removed_pts = cloud.points[res.keep], cloud.points[~res.keep]
             recorder.log_scan(cloud.stamp_ns, cloud.frame_id, kept_pts, removed_pts)
@@ -435,7 +471,7 @@ def _filter_to_npz(
             progress(len(scans), total)
         _save_filtered_npz(tmp_out, arrays, frame, params)
         recorder.close()
-    return _filter_report(src.path, out, "npz", topic, params, workers, scans)
+    return _filter_report(src.path, out, "npz", topic, params, workers, scans, blind)
 
 
 def _sor_in_order(
@@ -487,9 +523,16 @@ def _filter_report(
     params: SorParams,
     workers: int,
     scans: list[dict[str, Any]],
+    blind: BlindScans,
 ) -> dict[str, Any]:
-    """The report of one ``filter`` run over ``scans`` (``_scan_row``'s rows)."""
+    """The report of one ``filter`` run over ``scans`` (``_scan_row``'s rows), ``blind`` the
+    scans of them with no valid point."""
     pin = sum(s["points_in"] for s in scans)
+    warning = blind.warning(
+        str(source),
+        some="there is nothing to filter in them (the output keeps them, empty)",
+        every="there is nothing to filter, and the output holds no point",
+    )
     pkept = sum(s["points_kept"] for s in scans)
     return {
         "input": str(source),
@@ -503,6 +546,8 @@ def _filter_report(
         "points_kept": pkept,
         "kept_fraction": round(pkept / pin, 6) if pin else 0.0,
         "ms_per_scan": round(float(np.mean([s["ms"] for s in scans])), 3) if scans else 0.0,
+        "empty_scans": blind.blind,
+        "warnings": [warning] if warning else [],
         "scans": scans,
     }
 
@@ -569,10 +614,12 @@ def bag_features(
     total = bag.cloud_count(topic)
     stamps: list[int] = []
     rows: list[np.ndarray] = []
+    blind = BlindScans()
     mount = None
     odo = None
     frame = ""
     for cloud in bag.clouds(topic, keep_fields=False):
+        blind.add(cloud)
         if mount is None:
             frame = cloud.frame_id
             mount = bag.sensor_poses(frame, [], pose_topic)
@@ -588,6 +635,12 @@ def bag_features(
         progress(len(stamps), total)
     if mount is None:
         raise BagError(f"{bag.path}: topic {topic} has no messages")
+    warning = blind.warning(
+        str(bag.path),
+        some=f"their rows see nothing (every distance {params.max_range_m:g} m, --max-range)",
+        every=f"the feature stream sees nothing (every distance {params.max_range_m:g} m, "
+        "--max-range)",
+    )
     poses = resolve_poses(bag, poses_mode, frame, stamps, pose_topic, odo)
     why = (
         f"robot base frame {poses.body_frame!r} (tf gives the sensor's mounting)"
@@ -624,6 +677,7 @@ def bag_features(
             **meta,
             "body_frame_note": why,
             "scans": len(stamps),
+            "empty_scans": blind.blind,
             "poses_found": int(poses.valid.sum()),
             "columns": columns,
         }
@@ -638,8 +692,10 @@ def bag_features(
         "output": str(out),
         "metadata": str(sidecar) if sidecar is not None else None,
         "scans": len(stamps),
+        "empty_scans": blind.blind,
         "body_frame_note": why,
         "poses_found": int(poses.valid.sum()),
+        "warnings": [warning] if warning else [],
     }
 
 

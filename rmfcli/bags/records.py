@@ -83,6 +83,38 @@ class Cloud(NamedTuple):
     record_index: npt.NDArray[np.int64]
 
 
+@dataclass
+class BlindScans:
+    """Scans with no valid point, counted as a command goes through them: ``blind`` of
+    ``total``, of them ``empty`` with no point at all (a 0-byte frame, a cloud of width 0; the
+    rest held only NaN, infinite or (0, 0, 0) points). A command runs on without them — a
+    stream may have a few — but says so (``warning``): every command, in the same words."""
+
+    total: int = 0
+    blind: int = 0
+    empty: int = 0
+
+    def add(self, cloud: Cloud) -> None:
+        """Count one decoded cloud."""
+        self.total += 1
+        if not len(cloud.points):
+            self.blind += 1
+            self.empty += cloud.layout.height * cloud.layout.width == 0
+
+    def warning(self, source: str, some: str, every: str) -> str | None:
+        """None when every scan held a point; else what the user is told, ending in ``some``
+        (what it means where some scans are blind) or ``every`` (where all are)."""
+        if not self.blind:
+            return None
+        what = (
+            f"{self.empty} empty, {self.blind - self.empty} with only NaN, infinite or (0, 0, 0) "
+            "points"
+        )
+        if self.blind == self.total:
+            return f"{source}: none of the {self.total} scans holds a valid point ({what}): {every}"
+        return f"{source}: {self.blind} of {self.total} scans hold no valid point ({what}); {some}"
+
+
 class PoseTrack(NamedTuple):
     """Poses over time of one frame in another: ``T_parent_child(t)``.
 

@@ -11,7 +11,7 @@ from typing import Any
 import click
 
 from rmfcli.commands import options as opt
-from rmfcli.commands.base import cli, output_file, user_errors
+from rmfcli.commands.base import cli, output_file, user_errors, warn
 from rmfcli.commands.source_options import (
     BAG_ARG,
     CLOUD_TOPIC,
@@ -108,6 +108,8 @@ def inspect_cmd(
                     pose_topic=pose_topic,
                     progress=update,
                 )
+    for line in [*info["warnings"], *info.get("written", {}).get("warnings", [])]:
+        warn(line)
     if as_json:
         click.echo(json.dumps(info, indent=2))
         return
@@ -281,6 +283,8 @@ def filter_cmd(
         )
     if json_out is not None:
         write_json(json_out, summary)
+    for line in summary["warnings"]:
+        warn(line)
     pin, pk = summary["points_in"], summary["points_kept"]
     click.echo(
         f"{len(summary['scans'])} scans, {pin} points in, {pk} kept "
@@ -377,6 +381,8 @@ def features_cmd(
             poses_mode=poses_mode,
             progress=update,
         )
+    for line in summary["warnings"]:
+        warn(line)
     sidecar = f" (metadata: {summary['metadata']})" if summary["metadata"] else ""
     click.echo(
         f"{summary['scans']} scans → {summary['output']}{sidecar}; "

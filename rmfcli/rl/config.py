@@ -241,7 +241,7 @@ def _fields_of(cls: type, data: Any, where: str) -> Any:
         return cls(**data)
     except ConfigError as err:
         raise ConfigError(f"{where}: {err}") from None
-    except (TypeError, ValueError) as err:  # a value of the wrong kind reached a comparison
+    except (TypeError, ValueError, OverflowError) as err:  # a value of the wrong kind
         raise ConfigError(f"{where}: {err}") from None
 
 

@@ -61,13 +61,10 @@ def stamps_from_names(files: list[Path], rate_hz: float | None) -> tuple[np.ndar
         return (np.arange(n) * (1e9 / rate_hz)).astype(np.int64), f"--rate {rate_hz:g} Hz"
     stems = [p.stem for p in files]
     if all(re.fullmatch(r"\d+\.\d+", s) for s in stems):
-        st = np.asarray(
-            [
-                int(a) * 1_000_000_000 + int((b + "000000000")[:9])
-                for a, b in (s.split(".") for s in stems)
-            ],
-            dtype=np.int64,
-        )
+        ns = [
+            int(a) * 1_000_000_000 + int((b + "000000000")[:9])
+            for a, b in (s.split(".") for s in stems)
+        ]
         how = "file names (seconds)"
     elif (
         all(s.isdigit() for s in stems)
@@ -77,11 +74,17 @@ def stamps_from_names(files: list[Path], rate_hz: float | None) -> tuple[np.ndar
         digits = len(stems[0])
         scale = 1 if digits >= 18 else 1_000 if digits >= 15 else 1_000_000
         unit = {1: "ns", 1_000: "µs", 1_000_000: "ms"}[scale]
-        st = np.asarray([int(s) * scale for s in stems], dtype=np.int64)
+        ns = [int(s) * scale for s in stems]
         how = f"file names ({unit})"
     else:
         st = (np.arange(n) * (1e9 / DEFAULT_RATE_HZ)).astype(np.int64)
         return st, f"assumed {DEFAULT_RATE_HZ:g} Hz (the names are no times; give --rate)"
+    if max(ns) >= 2**63:  # int64 nanoseconds end in 2262
+        raise BagError(
+            f"{files[int(np.argmax(ns))]}: its name is a time past 2262 ({how}), which no "
+            "stamp holds; give --rate"
+        )
+    st = np.asarray(ns, dtype=np.int64)
     if n > 1 and not (np.diff(st) > 0).all():
         raise BagError(f"{files[0].parent}: the stamps in the frame names do not increase")
     return st, how
@@ -93,6 +96,15 @@ def read_frame(path: Path) -> tuple[npt.NDArray[np.float32], dict[str, npt.NDArr
     Raises:
         BagError: an unreadable or malformed file.
     """
+    pts, fields, _, _ = _read_records(path)
+    return pts, fields
+
+
+def _read_records(
+    path: Path,
+) -> tuple[npt.NDArray[np.float32], dict[str, npt.NDArray[Any]], npt.NDArray[np.int64], int]:
+    """``read_frame``'s points and fields, the index of each point among the file's records
+    and their number (so that a frame of only NaN records is told from an empty file)."""
     fields: dict[str, npt.NDArray[Any]] = {}
     if path.suffix.lower() == ".bin":
         size = path.stat().st_size
@@ -111,7 +123,9 @@ def read_frame(path: Path) -> tuple[npt.NDArray[np.float32], dict[str, npt.NDArr
         if not len(pts) and path.stat().st_size > 0 and not _declares_no_points(path):
             raise BagError(f"{path}: Open3D read no point from it (not a {path.suffix} cloud?)")
     ok = np.isfinite(pts).all(axis=1) & (pts != 0).any(axis=1)
-    return np.ascontiguousarray(pts[ok]), {k: v[ok] for k, v in fields.items()}
+    valid = {k: v[ok] for k, v in fields.items()}
+    index = np.flatnonzero(ok).astype(np.int64)
+    return np.ascontiguousarray(pts[ok]), valid, index, len(ok)
 
 
 def _declares_no_points(path: Path) -> bool:
@@ -142,10 +156,16 @@ class FramesSource(SingleStreamSource):
     def clouds(self, topic: str | None = None, *, keep_fields: bool = True) -> Iterator[Cloud]:
         self.cloud_topic(topic)
         for path, stamp in zip(self.files, self.stamps_ns, strict=True):
-            pts, fields = read_frame(path)
-            yield decoded_cloud(
+            pts, fields, index, records = _read_records(path)
+            cloud = decoded_cloud(
                 int(stamp), int(stamp), SENSOR_FRAME, pts, fields if keep_fields else {}
             )
+            # The file's records, not only its valid points: an empty file is told from one
+            # of NaN records (``BlindScans``).
+            if records != len(pts):
+                layout = cloud.layout._replace(width=records, row_step=12 * records)
+                cloud = cloud._replace(layout=layout, record_index=index)
+            yield cloud
 
     def sensor_poses(
         self, sensor_frame: str, stamps_ns: Any, pose_topic: str | None = None
@@ -179,5 +199,6 @@ class FramesSource(SingleStreamSource):
             "stamps": self.stamp_source,
             "span_ns": span,
             "first_valid_points": len(first_pts),
+            "empty_files": sum(p.stat().st_size == 0 for p in self.files),
             "poses_file": str(self.poses_file) if self.poses_file else None,
         }

@@ -33,7 +33,7 @@ from rmfcli.bags.reader import decoded_cloud
 from rmfcli.bags.records import Cloud, SensorPoses
 from rmfcli.errors import BagError
 from rmfcli.sources.base import SingleStreamSource, no_poses, poses_from_matrices
-from rmfcli.sources.poses_file import read_kitti_poses
+from rmfcli.sources.poses_file import read_kitti_poses, rotation_errors
 
 PCAP_MAGICS = {
     b"\xd4\xc3\xb2\xa1": "<",  # microsecond stamps, little-endian
@@ -42,6 +42,12 @@ PCAP_MAGICS = {
     b"\xa1\xb2\x3c\x4d": ">",
 }
 SENSOR_FRAME = "os_sensor"
+# The sensor geometry that metadata may give (ouster-sdk takes any numbers: a zero transform
+# makes every point the origin, 1e308 every point infinite): the lidar within 1 m of the sensor
+# frame's origin, the beams within 0.1 m of the lidar's axis, and beam angles that are angles —
+# altitudes within ±90°, azimuth offsets within ±180°.
+MAX_LIDAR_OFFSET_MM = 1000.0
+MAX_BEAM_ORIGIN_MM = 100.0
 
 
 class PcapScan(NamedTuple):
@@ -144,6 +150,64 @@ def find_metadata(pcap: Path, meta: Path | None) -> Path:
     )
 
 
+def check_sensor_geometry(
+    *,
+    altitudes: Any,
+    azimuths: Any,
+    beam_origin_mm: Any,
+    lidar_to_sensor: Any,
+    beams: int,
+    where: str,
+) -> None:
+    """Refuse sensor metadata whose geometry no Ouster has (see ``MAX_LIDAR_OFFSET_MM``):
+    ``altitudes`` and ``azimuths`` the beams' altitude and azimuth angles (degrees, one each of the
+    ``beams``), ``beam_origin_mm`` the lidar origin to beam origin distance, ``lidar_to_sensor``
+    the 4 × 4 transform (millimetres; its rotation a rotation, its last row 0 0 0 1).
+
+    Raises:
+        BagError: naming ``where`` (the metadata file), the key and what is wrong.
+    """
+
+    def numbers(value: Any, key: str, shape: tuple[int, ...]) -> np.ndarray:
+        try:
+            array = np.asarray(value, dtype=np.float64)
+        except (TypeError, ValueError):
+            raise BagError(f"{where}: {key} is not numbers") from None
+        if array.shape != shape:
+            want = " × ".join(map(str, shape)) or "one"
+            raise BagError(f"{where}: {key} must be {want} numbers, got {array.size}")
+        if not np.isfinite(array).all():
+            raise BagError(f"{where}: {key} holds a number that is not finite")
+        return array
+
+    for key, value, most in (
+        ("beam_altitude_angles", altitudes, 90.0),
+        ("beam_azimuth_angles", azimuths, 180.0),
+    ):
+        angles = numbers(value, key, (beams,))
+        if (np.abs(angles) > most).any():
+            worst = float(angles[np.argmax(np.abs(angles))])
+            raise BagError(f"{where}: {key} must lie within ±{most:g}°, got {worst:g}°")
+    origin = float(numbers(beam_origin_mm, "lidar_origin_to_beam_origin_mm", ()))
+    if not 0.0 <= origin <= MAX_BEAM_ORIGIN_MM:
+        raise BagError(
+            f"{where}: lidar_origin_to_beam_origin_mm must be in [0, {MAX_BEAM_ORIGIN_MM:g}] mm, "
+            f"got {origin:g}"
+        )
+    T = numbers(lidar_to_sensor, "lidar_to_sensor_transform", (4, 4))
+    if not np.array_equal(T[3], [0.0, 0.0, 0.0, 1.0]):
+        raise BagError(f"{where}: lidar_to_sensor_transform's last row must be 0 0 0 1")
+    bad = rotation_errors(T[None, :3, :3])
+    if bad is not None:
+        raise BagError(f"{where}: lidar_to_sensor_transform: {bad[1]}")
+    offset = float(np.abs(T[:3, 3]).max())  # not the norm: it would overflow
+    if offset > MAX_LIDAR_OFFSET_MM:
+        raise BagError(
+            f"{where}: lidar_to_sensor_transform puts the lidar {offset:.4g} mm from the sensor "
+            f"frame on an axis (an Ouster's is a few cm; at most {MAX_LIDAR_OFFSET_MM:g} mm)"
+        )
+
+
 def _import_sdk() -> Any:
     try:
         from ouster.sdk import core, open_source
@@ -175,6 +239,14 @@ class OusterPcapSource(SingleStreamSource):
                 f"{self.meta}: not Ouster sensor metadata ({' '.join(first[:3])[:200]})"
             ) from err
         self._core = core
+        check_sensor_geometry(
+            altitudes=self.info.beam_altitude_angles,
+            azimuths=self.info.beam_azimuth_angles,
+            beam_origin_mm=self.info.lidar_origin_to_beam_origin_mm,
+            lidar_to_sensor=self.info.lidar_to_sensor_transform,
+            beams=int(self.info.format.pixels_per_column),
+            where=str(self.meta),
+        )
         self._check_capture()
         self.poses_file = poses_file
         self._frames: list[Cloud] | None = None

@@ -17,6 +17,11 @@ from rmfcli.geometry import matrix_to_quaternion
 
 FloatArray = npt.NDArray[np.float64]
 
+# How far a pose's rotation may be from a rotation (largest entry of RᵀR − I, and |det R − 1|):
+# what rounding to 4 significant digits leaves, and far short of a reflection, a scale or a
+# zero matrix (an all-zero rotation was read as a 180° roll).
+ROTATION_TOL = 1e-3
+
 
 def read_kitti_poses(path: Path, expected: int | None = None) -> FloatArray:
     """(F, 4, 4) ``T_world_sensor`` of each line of a KITTI poses file.
@@ -28,6 +33,7 @@ def read_kitti_poses(path: Path, expected: int | None = None) -> FloatArray:
     if not path.is_file():
         raise BagError(f"poses file {path}: no such file")
     rows: list[list[float]] = []
+    numbers: list[int] = []
     for number, line in enumerate(path.read_text(errors="replace").splitlines(), start=1):
         text = line.strip()
         if not text or text.startswith("#"):
@@ -43,6 +49,7 @@ def read_kitti_poses(path: Path, expected: int | None = None) -> FloatArray:
                 f"got {len(values)}"
             )
         rows.append(values)
+        numbers.append(number)
     if not rows:
         raise BagError(f"{path}: no pose in it (KITTI format: 12 numbers a line)")
     if expected is not None and len(rows) != expected:
@@ -52,7 +59,37 @@ def read_kitti_poses(path: Path, expected: int | None = None) -> FloatArray:
         )
     T = np.repeat(np.eye(4)[None], len(rows), axis=0)
     T[:, :3, :] = np.asarray(rows, dtype=np.float64).reshape(-1, 3, 4)
+    bad = rotation_errors(T[:, :3, :3])
+    if bad is not None:
+        i, why = bad
+        raise BagError(f"{path}:{numbers[i]}: {why}; a KITTI pose is [R|t] with R a rotation")
     return T
+
+
+def rotation_errors(R: FloatArray) -> tuple[int, str] | None:
+    """The first of (F, 3, 3) ``R`` that is no rotation within ``ROTATION_TOL`` — its index
+    and what is wrong — or None.
+
+    A pose file's numbers are finite but need not be a rotation: a zero matrix, a scale, a
+    reflection. Every later step (quaternions, transforms) would turn it into some rotation
+    without a word.
+    """
+    R = np.asarray(R, dtype=np.float64).reshape(-1, 3, 3)
+    largest = np.abs(R).max(axis=(1, 2))
+    # A rotation's entries lie in [−1, 1]; checked first, so that RᵀR cannot overflow.
+    unbounded = largest > 1.0 + ROTATION_TOL
+    Rb = np.where(unbounded[:, None, None], 0.0, R)
+    gram = np.abs(np.einsum("fji,fjk->fik", Rb, Rb) - np.eye(3)).max(axis=(1, 2))
+    det = np.linalg.det(Rb)
+    wrong = np.flatnonzero(unbounded | (gram > ROTATION_TOL) | (np.abs(det - 1.0) > ROTATION_TOL))
+    if not len(wrong):
+        return None
+    i = int(wrong[0])
+    if unbounded[i]:
+        return i, f"the rotation is not orthonormal (an entry of {largest[i]:.3g})"
+    if gram[i] > ROTATION_TOL:
+        return i, f"the rotation is not orthonormal (RᵀR is {gram[i]:.3g} off the identity)"
+    return i, f"the rotation has determinant {det[i]:.3g}, not 1 (a reflection)"
 
 
 def format_poses(path: Path, stamps_ns: npt.ArrayLike, T_world_sensor: FloatArray) -> str:
