@@ -195,14 +195,16 @@ def test_replay_of_the_mine_flight(mine_bag: Path, tmp_path: Path) -> None:
 
 
 def test_replay_behind_the_safety_filter_says_so(mine_bag: Path, tmp_path: Path) -> None:
-    """--safety-filter on puts even a baseline behind the filter; the report names it, and the
-    flight still reaches its waypoints."""
+    """--safety-filter on puts even a baseline behind the layer; the report names it and its
+    settings, and the flight still reaches its waypoints."""
     out = tmp_path / "r.json"
     args = ["replay", str(mine_bag), "--controller", "potential-field", "--json", str(out)]
     res = CliRunner().invoke(cli, [*args, "--safety-filter", "on"])
     assert res.exit_code == 0, res.output
     r = json.loads(out.read_text())
-    assert r["controller"] == "potential-field behind the safety filter"
+    assert r["controller"] == "potential-field behind the safety layer"
+    assert r["provenance"]["safety_layer"]["filter"]["stop_distance_m"] == 0.5
+    assert r["provenance"]["policy_sha256"] is None  # a baseline: no file flew
     assert r["waypoints_reached"] == r["waypoints_total"] and r["collisions"] == 0
 
 
