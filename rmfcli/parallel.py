@@ -8,8 +8,9 @@ on how it was computed. Three ways, one contract:
   ``evaluate`` has always done, and the reference the others are tested against;
 * local worker processes (``workers=N``, Python's ``multiprocessing``, started with ``spawn``:
   forking a process that has loaded torch, Open3D's TBB pool or PyBullet is not safe);
-* Ray core tasks (``ray_address``: ``auto`` joins a running cluster or starts a local one, or
-  ``HOST:PORT`` of a ``ray start --head``), each task one CPU unless asked for more.
+* Ray core tasks (``ray_address``: ``auto`` joins the cluster ``ray start`` runs here or starts
+  a local one, or ``HOST:PORT`` of a ``ray start --head``), each task one CPU unless asked for
+  more.
 
 Why local workers are not Ray: Ray's local mode runs tasks one at a time (it is a debugging aid),
 and a local Ray cluster costs seconds of start-up and a few hundred MB of daemons on every
@@ -397,6 +398,31 @@ def _interrupts_kept() -> Iterator[None]:
                 signal.signal(sig, handler)
 
 
+def _started_cluster() -> str | None:
+    """``--ray auto``'s cluster: ``RAY_ADDRESS`` where set (as for Ray itself), else the one
+    that ``ray start`` runs on this machine if it answers; None: start a local one.
+
+    Not Ray's own ``address="auto"``, which also joins any cluster it finds running here — the
+    throwaway one of another program's ``ray.init()`` (a notebook, a test), whose end then
+    kills this command's tasks ("NodeDiedError").
+    """
+    import ray._private.utils as ray_utils
+
+    env = os.environ.get("RAY_ADDRESS", "").strip()
+    if env:
+        return env
+    read = getattr(ray_utils, "read_ray_address", None)  # the file `ray start` writes
+    address = read() if callable(read) else None
+    if not address:
+        return None
+    host, _, port = str(address).rpartition(":")
+    try:
+        with socket.create_connection((host.strip("[]"), int(port)), timeout=1.0):
+            return str(address)
+    except (OSError, ValueError):  # stopped since, without `ray stop`
+        return None
+
+
 def _descendants() -> dict[int, str]:
     """``{pid: start time}`` of every process below this one (Linux's /proc; none elsewhere)."""
     children: dict[int, list[tuple[int, str]]] = {}
@@ -499,14 +525,14 @@ def connect_ray(address: str, num_cpus: int | None = None) -> Iterator[Any]:
         # Workers' stdout (pybullet's build-time banner) must not mix into this one's tables.
         "log_to_driver": False,
     }
+    join = address if address != RAY_AUTO else _started_cluster()
     try:
         with _ray_keeps_off_signals(), _stderr_aside():
-            try:
-                ray.init(address=address, **options)
-            except ConnectionError:
-                if address != RAY_AUTO:
-                    raise
+            if join is not None:
+                ray.init(address=join, **options)
+            else:
                 ray.init(
+                    address="local",  # a new one, whatever Ray finds running
                     num_cpus=num_cpus or cpu_count(),
                     include_dashboard=False,
                     # A cluster of this one process's own: reachable from this machine only.

@@ -245,3 +245,25 @@ def test_bench_only_parallel_replaces_its_section_and_keeps_the_others(tmp_path:
     rows = "\n".join(markdown_rows(section))
     assert "0.80 episodes/s (5.0 s for 4; 4/4 reached) | ×1.60 | ≥ ×1.5 |" in rows
     assert "up to its first task's result 2.5 s" in rows
+
+
+def test_ray_auto_joins_only_the_cluster_ray_start_runs(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Not Ray's own ``auto``, which joined whatever cluster ran here — another program's
+    throwaway ``ray.init()`` — and lost its tasks when that program ended (NodeDiedError)."""
+    import ray._private.utils as ray_utils
+
+    from rmfcli.parallel import _started_cluster
+
+    monkeypatch.delenv("RAY_ADDRESS", raising=False)
+    monkeypatch.setattr(ray_utils, "read_ray_address", lambda *a: None)
+    assert _started_cluster() is None  # no `ray start` here: a local cluster of its own
+    monkeypatch.setattr(ray_utils, "read_ray_address", lambda *a: f"127.0.0.1:{_closed_port()}")
+    assert _started_cluster() is None  # one that stopped without `ray stop`: the same
+    with socket.socket() as head:
+        head.bind(("127.0.0.1", 0))
+        head.listen()
+        address = f"127.0.0.1:{head.getsockname()[1]}"
+        monkeypatch.setattr(ray_utils, "read_ray_address", lambda *a: address)
+        assert _started_cluster() == address
+    monkeypatch.setenv("RAY_ADDRESS", "10.0.0.5:6379")
+    assert _started_cluster() == "10.0.0.5:6379"  # as for Ray itself
