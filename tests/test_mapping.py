@@ -328,6 +328,7 @@ def test_map_command_writes_a_world_that_loads_and_its_summary(tmp_path: Path) -
     assert s["static_sensor"] and s["scans"] == 2 and s["voxels"] > 1000
     assert s["fidelity"]["share_within_voxel"] > 0.9 and s["waypoints"] == [[0.0, 0.0, 0.0]]
     assert set(s["seconds"]) == {"read_and_map", "mesh", "fidelity", "write", "total"}
+    assert s["provenance"]["source"] == str(bag) and s["provenance"]["rmfcli"]
     assert len(load_world(out / "m.yaml").obstacles) == 1
 
 

@@ -146,7 +146,12 @@ def map_cmd(
     flush_warnings()
     if json_path is not None:
         from rmfcli.outputs import write_json
+        from rmfcli.provenance import provenance
 
+        # A map flies nothing: no policy, no layer, no seed — the code and its inputs.
+        summary["provenance"] = provenance(
+            policy=None, layer=None, seed=None, source=str(bag_name(bag))
+        )
         write_json(json_path, summary)
     _print_summary(summary)
     if json_path is not None:
