@@ -301,7 +301,6 @@ def check_ray_address(address: str) -> None:
 # C++ core's failure-signal handler (absl's, which takes SIGTERM too and prints a stack dump for
 # it), the C++ core's informational lines (a new authentication token, gRPC reconnects).
 RAY_QUIET = {"RAY_DISABLE_FAILURE_SIGNAL_HANDLER": "1"}
-LOOPBACK = "127.0.0.1"
 
 
 @contextlib.contextmanager
@@ -535,8 +534,6 @@ def connect_ray(address: str, num_cpus: int | None = None) -> Iterator[Any]:
                     address="local",  # a new one, whatever Ray finds running
                     num_cpus=num_cpus or cpu_count(),
                     include_dashboard=False,
-                    # A cluster of this one process's own: reachable from this machine only.
-                    _node_ip_address=LOOPBACK,
                     **options,
                 )
     except (ConnectionError, RuntimeError, ValueError) as err:
