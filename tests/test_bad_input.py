@@ -501,6 +501,30 @@ def test_open3d_chatter_on_a_broken_mesh_is_silenced(
     assert "t.ply" in res.stderr
 
 
+@pytest.mark.parametrize(
+    ("name", "text"),
+    [
+        ("000000.ply", "hello, not a cloud\n"),  # RPly: Wrong magic number + ANSI warning
+        (
+            "000000.pcd",
+            "VERSION .7\nFIELDS x y z\nSIZE 4 4 4\nTYPE F F F\nCOUNT 1 1 1\n"
+            "WIDTH 5\nHEIGHT 1\nPOINTS 5\nDATA binary\nxx",
+        ),  # cut short
+    ],
+)
+def test_open3d_chatter_on_a_broken_frame_is_silenced(
+    tmp_path: Path, capfd: pytest.CaptureFixture[str], name: str, text: str
+) -> None:
+    folder = tmp_path / "frames"
+    folder.mkdir()
+    (folder / name).write_text(text)
+    shutil.copy(folder / name, folder / name.replace("000000", "000001"))
+    capfd.readouterr()
+    err = _refused(["inspect", str(folder)], tmp_path, f"{name}: Open3D read no point")
+    out, fd_err = capfd.readouterr()  # what reached the real file descriptors
+    assert out == "" and fd_err == "", (out, fd_err, err)
+
+
 def test_native_output_silenced_restores_the_descriptors(
     capfd: pytest.CaptureFixture[str],
 ) -> None:

@@ -118,7 +118,16 @@ def _read_records(
     else:
         import open3d as o3d
 
-        pcd = o3d.io.read_point_cloud(path, remove_nan_points=False, remove_infinite_points=False)
+        from rmfcli.quiet import native_output_silenced
+
+        # A file that is not what its suffix says: RPly's lines go to the descriptors, past
+        # sys.stdout, and Open3D's ANSI warning through its logger (to sys.stdout where Python
+        # prints, to fd 1 otherwise); the error below says it in one line.
+        o3d.utility.set_verbosity_level(o3d.utility.VerbosityLevel.Error)
+        with native_output_silenced():
+            pcd = o3d.io.read_point_cloud(
+                path, remove_nan_points=False, remove_infinite_points=False
+            )
         pts = np.asarray(pcd.points, dtype=np.float32)
         if not len(pts) and path.stat().st_size > 0 and not _declares_no_points(path):
             raise BagError(f"{path}: Open3D read no point from it (not a {path.suffix} cloud?)")
