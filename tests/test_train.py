@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 import signal
@@ -73,6 +74,9 @@ def test_a_short_run_saves_a_policy_that_reloads_and_acts(
     assert action.shape == (3,) and np.all(np.abs(action) <= 1)
     evaluation = json.loads((out / "stage-1" / "eval.json").read_text())
     assert evaluation["episodes"] == 2 and 0 <= evaluation["success_rate"] <= 1
+    # Provenance: the bytes of the exported policy the evaluation flew.
+    exported = (out / "stage-1" / "policy.pt").read_bytes()
+    assert evaluation["provenance"]["policy_sha256"] == hashlib.sha256(exported).hexdigest()
     assert list(out.glob("logs/events.out.tfevents.*")), "TensorBoard log missing"
 
 

@@ -308,6 +308,7 @@ def train(
     from stable_baselines3.common.logger import configure
 
     from rmfcli.outputs import atomic_path, write_json, write_text
+    from rmfcli.provenance import provenance, sha256_of
     from rmfcli.rl.callbacks import Checkpoint, EpochStats, save_checkpoint
     from rmfcli.rl.curves import plot_curves
     from rmfcli.rl.evaluation import evaluate
@@ -426,6 +427,14 @@ def train(
                     "steps": stage_steps,
                     "wall_s": wall,
                     "global_step": int(model.num_timesteps),
+                    "provenance": provenance(
+                        policy=policy_path,
+                        layer=_pinned(stage_layer(cfg, stage)),
+                        seed=cfg.seed,
+                        lidar_noise=env_cfg.lidar_noise.to_dict(),
+                        init=None if init_policy is None else str(init_policy),
+                        init_sha256=None if init_policy is None else sha256_of(init_policy),
+                    ),
                 }
             )
             write_json(stage_dir / "eval.json", evaluation)
