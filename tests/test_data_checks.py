@@ -8,6 +8,8 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import shutil
+import struct
 from pathlib import Path
 from typing import Any
 
@@ -162,6 +164,50 @@ def test_ouster_metadata_of_no_sensor_is_one_line(
         )
         assert str(bad) in line
     assert sorted(p.name for p in tmp_path.iterdir()) == ["m.json"]
+
+
+def _udp_pcap(path: Path, datagrams: list[tuple[int, int]], ethertype: int = 0x0800) -> Path:
+    """A pcap of one Ethernet frame per (destination port, payload bytes): IPv4 UDP, or
+    frames of another ``ethertype`` (0x0806, ARP) that carry no IP at all."""
+    out = [bytes.fromhex("d4c3b2a1020004000000000000000000ffff000001000000")]
+    for port, size in datagrams:
+        udp = struct.pack(">HHHH", 40000, port, 8 + size, 0) + bytes(size)
+        ip = struct.pack(">BBHHHBBH4s4s", 0x45, 0, 20 + len(udp), 0, 0x4000, 64, 17, 0,
+                         bytes([10, 5, 5, 1]), bytes([10, 5, 5, 2]))  # fmt: skip
+        frame = bytes(12) + struct.pack(">H", ethertype) + ip + udp
+        out.append(struct.pack("<IIII", 0, 0, len(frame), len(frame)) + frame)
+    path.write_bytes(b"".join(out))
+    return path
+
+
+@pytest.mark.parametrize(
+    ("datagrams", "ethertype", "expected"),
+    [
+        ([], 0x0800, "no LiDAR packets in {cap}: the capture holds no packet"),
+        ([(7503, 48)] * 5, 0x0800, "none of its 5 UDP datagrams goes to the lidar port 7502 of "
+         "m.json: they go to port 7503 (IMU, 48 bytes)"),
+        ([(53, 100), (7503, 48)], 0x0800, "no LiDAR packets in {cap}: none of its 2 UDP"),
+        ([(7502, 8448)] * 3, 0x0806, "none of its 3 packets is an IPv4 UDP datagram"),
+        # Datagrams to the lidar port of another size: the metadata's fault, as before.
+        ([(7502, 3000)] * 3, 0x0800, "m.json: metadata of another sensor or packet profile"),
+    ],
+)  # fmt: skip
+def test_a_capture_with_no_lidar_packet_says_so(
+    tmp_path: Path, datagrams: list[tuple[int, int]], ethertype: int, expected: str
+) -> None:
+    # Before, each was blamed on the metadata ("metadata of another sensor ... the capture's
+    # are none").
+    if not OUSTER.is_dir():
+        pytest.skip(f"real recordings not found at {REAL_DATA}")
+    shutil.copy(OUSTER / META, tmp_path / "m.json")
+    cap = _udp_pcap(tmp_path / "cap.pcap", datagrams, ethertype)
+    for command in (["inspect"], ["features", "-o", str(tmp_path / "f.csv")]):
+        line = _one_line_error(
+            [*command[:1], str(cap), "--meta", str(tmp_path / "m.json"), *command[1:]],
+            expected.format(cap=cap),
+        )
+        assert ("metadata of another" in line) == ("metadata" in expected), line
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["cap.pcap", "m.json"]
 
 
 # -- scans with no valid point ------------------------------------------------------------------

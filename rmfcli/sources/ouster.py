@@ -7,6 +7,8 @@ own, because the SDK is silent where it should not be: a truncated capture just 
 metadata of another lidar mode gives half-empty or cropped frames without a word. So:
 
 - a pcap record that runs past the end of the file → truncated capture, an error;
+- no packet at all, or UDP datagrams only to the IMU port or to other ports than the
+  metadata's lidar port → no LiDAR packets in the capture, an error;
 - no UDP payload of the size the metadata's packet profile implies → metadata of another
   sensor or profile, an error;
 - column measurement ids that do not span exactly the metadata's columns per frame → metadata
@@ -262,6 +264,7 @@ class OusterPcapSource(SingleStreamSource):
         if not lidar:
             if scan.fragments and not scan.udp:
                 return  # fragmented jumbo packets: left to the SDK's reassembly
+            self._check_lidar_packets_exist(scan, port)
             sizes = sorted({len(p) for _, p in scan.udp}, reverse=True)[:4]
             raise BagError(
                 f"{self.meta}: metadata of another sensor or packet profile for {self.path.name} "
@@ -286,6 +289,30 @@ class OusterPcapSource(SingleStreamSource):
                 f"{info.config.lidar_mode} ({cpf} columns a frame), the packets' columns run "
                 f"{lo}…{hi}"
             )
+
+    def _check_lidar_packets_exist(self, scan: PcapScan, port: int) -> None:
+        """Raise a ``BagError`` when no datagram of the capture can be a LiDAR packet — none at
+        all, or only ones to the IMU port or to other ports than the metadata's lidar port —
+        which is the capture's fault, not its metadata's."""
+        imu = int(self.info.config.udp_port_imu or 0)
+        if any(d != imu and (not port or d == port) for d, _ in scan.udp):
+            return  # datagrams where LiDAR packets go: their size is the metadata's to explain
+        if not scan.records:
+            why = "the capture holds no packet"
+        elif not scan.udp:
+            why = f"none of its {scan.records} packets is an IPv4 UDP datagram"
+        else:
+            seen: dict[int, set[int]] = {}
+            for d, p in scan.udp:
+                seen.setdefault(d, set()).add(len(p))
+            ports = ", ".join(
+                f"{d} ({'IMU, ' if d == imu else ''}{'/'.join(map(str, sorted(n)[:3]))} bytes)"
+                for d, n in sorted(seen.items())[:4]
+            )
+            where = f"the lidar port {port} of {self.meta.name}" if port else "a LiDAR port"
+            to = "port" if len(seen) == 1 else "ports"
+            why = f"none of its {len(scan.udp)} UDP datagrams goes to {where}: they go to {to} {ports}"
+        raise BagError(f"no LiDAR packets in {self.path}: {why}")
 
     # -- frames ----------------------------------------------------------------------------
     def _read(self) -> list[Cloud]:
