@@ -23,6 +23,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
+from rmfcli import limits
 from rmfcli.errors import ConfigError
 
 FloatArray = npt.NDArray[np.floating[Any]]
@@ -51,18 +52,12 @@ class FeatureParams:
     max_range_m: float = 20.0
 
     def __post_init__(self) -> None:
-        if self.sectors < 1:
-            raise ConfigError(f"sectors must be ≥ 1, got {self.sectors}")
-        if self.stacks < 1:
-            raise ConfigError(f"stacks must be ≥ 1, got {self.stacks}")
-        if not -90.0 <= self.elevation_min_deg < self.elevation_max_deg <= 90.0:
+        # The options' limits (rmfcli.limits.FEATURES), for every way a layout enters.
+        limits.check_fields("", self, limits.FEATURES)
+        if not self.elevation_min_deg < self.elevation_max_deg:
             raise ConfigError(
                 "elevation range must satisfy -90 ≤ min < max ≤ 90 degrees, got "
                 f"{self.elevation_min_deg}…{self.elevation_max_deg}"
-            )
-        if not (self.max_range_m > 0 and math.isfinite(self.max_range_m)):
-            raise ConfigError(
-                f"max range must be a positive number of metres, got {self.max_range_m}"
             )
 
     @property

@@ -42,6 +42,11 @@ MAX_LAYERS = 16
 MAX_WEIGHT = 1e6
 MAX_ACTION_NOISE = 10.0
 MAX_UPDATES_PER_STEP = 1_000
+# The distance features' layout (s_pc): 1° sectors, 1° stacks over ±45°; no LiDAR reaches
+# farther than 1 km.
+MAX_SECTORS = 360
+MAX_STACKS = 90
+MAX_FEATURE_RANGE_M = 1_000.0
 
 
 @dataclass(frozen=True)
@@ -140,6 +145,17 @@ EXPERT = {
     "critic_warmup_updates": whole(0, MAX_STEPS),
 }
 REWARD_SCALE = {"dense": WEIGHT, "goal": WEIGHT, "collision": WEIGHT}
+ELEVATION_DEG = Limit(-90.0, 90.0)
+# FeatureParams' fields (``rmfcli.features``, which checks them wherever a layout enters: the
+# options --sectors, --stacks, --elevation, --max-range, train's --feature-elevation, --set
+# features.*, a run's config.yaml, a policy file's metadata).
+FEATURES = {
+    "sectors": whole(1, MAX_SECTORS),
+    "stacks": whole(1, MAX_STACKS),
+    "elevation_min_deg": ELEVATION_DEG,
+    "elevation_max_deg": ELEVATION_DEG,
+    "max_range_m": Limit(0.0, MAX_FEATURE_RANGE_M, lo_open=True),
+}
 
 
 def check_fields(section: str, obj: Any, limits: dict[str, Limit]) -> None:
@@ -160,7 +176,8 @@ def config_limits_markdown() -> str:
     ``--print-config``, as ``--set`` and a run's ``config.yaml`` name them."""
     rows = [("steps_per_stage.N", STEPS), ("algo.net_arch (each width)", LAYER_WIDTH)]
     for section, table in (("", TRAIN), ("algo.", ALGO), ("expert.", EXPERT),
-                           ("reward_scale.", REWARD_SCALE), ("lidar_noise.", LIDAR_NOISE)):  # fmt: skip
+                           ("reward_scale.", REWARD_SCALE), ("lidar_noise.", LIDAR_NOISE),
+                           ("features.", FEATURES)):  # fmt: skip
         rows += [(f"{section}{name}", limit) for name, limit in table.items()]
     rows.append(("confined.q_weight", WEIGHT))
     lines = ["| key | range | kind |", "|---|---|---|"]

@@ -74,7 +74,7 @@ BAD_FILES: dict[str, tuple[dict[str, Any], str]] = {
     ),
     "feature value": (
         {"metadata": good_metadata(features={**FeatureParams().to_dict(), "sectors": 0})},
-        "sectors must be ≥ 1",
+        "sectors must be a whole number in [1 … 360], got 0",
     ),
     "size vs task": ({"metadata": good_metadata(observation_size=31)}, "not the oa task's 30"),
     "features not a dict": ({"metadata": good_metadata(features=[8, 3])}, "features must be"),

@@ -163,7 +163,13 @@ SET_OUT_OF_LIMITS = [
     ("lidar_noise.dropout_prob=1.5", "dropout_prob"),
     ("lidar_noise.colour=1", "unknown key(s) colour in lidar_noise"),
     ("confined.randomisation.force_max_n=inf", "force_max_n"),
-    ("features.sectors=0", "sectors must be ≥ 1"),
+    ("features.sectors=0", "--set features.sectors must be a whole number in [1 … 360], got 0"),
+    # --sectors stops at 360, --set features.sectors once did not: one limit for both now.
+    ("features.sectors=100000", "--set features.sectors must be a whole number in [1 … 360]"),
+    ("features.stacks=91", "--set features.stacks must be a whole number in [1 … 90]"),
+    ("features.max_range_m=1e9", "features.max_range_m must be a finite number in (0 … 1,000]"),
+    ("features.elevation_max_deg=.inf", "features.elevation_max_deg must be a finite number"),
+    ("features.elevation_min_deg=30", "elevation range must satisfy -90 ≤ min < max ≤ 90"),
     ("num_envs=0", "num_envs must be a whole number in [1 … 64]"),
     ("eval_episodes=-1", "eval_episodes"),
 ]
@@ -212,6 +218,36 @@ def test_the_options_and_the_config_share_one_limit_each() -> None:
     for field, noise in opt.NOISE_LIMITS.values():
         limit = limits.LIDAR_NOISE[field]
         assert (noise.min, noise.max, noise.min_open) == (limit.lo, limit.hi, limit.lo_open)
+    # The features' layout: --sectors, --stacks, --max-range against --set features.*
+    # (FeatureParams, which a config file and a policy file go through too); --elevation's
+    # range is the limit of each end of the band (their order is FeatureParams' own check).
+    cfg = preset_config("default", "oa", (1,))
+    layout: dict[str, click.ParamType] = {
+        "sectors": opt.SECTORS, "stacks": opt.STACKS, "max_range_m": opt.FEATURE_RANGE_M
+    }  # fmt: skip
+    for key, kind in layout.items():
+        limit = limits.FEATURES[key]
+        ends: list[float] = [limit.lo, limit.hi]
+        if limit.integer:  # whole numbers as ints: a float is no whole number to the config
+            ends = [int(limit.lo), int(limit.hi)]
+        step: float = 1 if limit.integer else 0.5
+        for x in (ends[0] - step, *ends, ends[0] + step, ends[1] - step, ends[1] + step):
+            try:
+                kind.convert(x, None, None)
+                by_option = True
+            except click.BadParameter:
+                by_option = False
+            try:
+                apply(cfg, {f"features.{key}": x})
+                by_set = True
+            except ConfigError:
+                by_set = False
+            assert by_option == by_set == limit.admits(x), (key, x, by_option, by_set)
+    for key in ("elevation_min_deg", "elevation_max_deg"):
+        limit, kind = limits.FEATURES[key], opt.ELEVATION_DEG
+        assert (kind.min, kind.max, kind.min_open, kind.max_open) == (
+            limit.lo, limit.hi, limit.lo_open, limit.hi_open
+        )  # fmt: skip
 
 
 @pytest.mark.parametrize(

@@ -20,16 +20,20 @@ from rmfcli import limits
 from rmfcli.limits import (  # noqa: F401  (re-exported: options.MAX_STEPS and the like)
     MAX_DEMO_STEPS,
     MAX_EPISODES,
+    MAX_FEATURE_RANGE_M,
     MAX_MIST_RANGE_M,
     MAX_NUM_ENVS,
     MAX_RANGE_NOISE_M,
+    MAX_SECTORS,
+    MAX_STACKS,
     MAX_STEPS,
     SEED_MAX,
 )
 from rmfcli.policies import SHIPPED
 
 # The limits that a configuration file and --set share with the options (seeds, episodes,
-# steps, environments, demonstrations, LiDAR noise) are rmfcli.limits': written once, there.
+# steps, environments, demonstrations, LiDAR noise, the features' layout) are rmfcli.limits':
+# written once, there.
 MAX_EPOCHS = MAX_STEPS // 2000
 # Worker processes of one machine (evaluate, train --seeds): more than any machine's cores.
 MAX_WORKERS = 1024
@@ -46,9 +50,6 @@ MAX_WAYPOINT_SPACING_M = 1_000.0
 MAX_CLOUD_EVERY = 10_000
 MAX_SOR_K = 1_000
 MAX_SOR_N = 100.0
-MAX_SECTORS = 360
-MAX_STACKS = 90
-MAX_FEATURE_RANGE_M = 1_000.0
 # The synthetic mine's route is a lap of about 146 s; a longer flight flies it again.
 MAX_DURATION_S = 3_600.0
 # Map voxels (rmfcli.mapping.MIN_VOXEL_M / MAX_VOXEL_M, kept light: a test keeps them equal):
@@ -184,10 +185,10 @@ WORKERS = count(1, MAX_WORKERS)
 CLOUD_EVERY = count(1, MAX_CLOUD_EVERY)
 SOR_K = count(1, MAX_SOR_K)
 SOR_N = Real(0.0, MAX_SOR_N)
-SECTORS = count(1, MAX_SECTORS)
-STACKS = count(1, MAX_STACKS)
-ELEVATION_DEG = Real(-90.0, 90.0)
-FEATURE_RANGE_M = Real(0.0, MAX_FEATURE_RANGE_M, lo_open=True)
+SECTORS = whole_of(limits.FEATURES["sectors"])
+STACKS = whole_of(limits.FEATURES["stacks"])
+ELEVATION_DEG = real_of(limits.ELEVATION_DEG)
+FEATURE_RANGE_M = real_of(limits.FEATURES["max_range_m"])
 SPAWN_JITTER_M = Real(0.0, MAX_SPAWN_JITTER_M)
 WAYPOINT_CLEARANCE_M = Real(0.0, MAX_WAYPOINT_CLEARANCE_M, lo_open=True)
 WAYPOINT_SPACING_M = Real(MIN_WAYPOINT_SPACING_M, MAX_WAYPOINT_SPACING_M)

@@ -360,7 +360,10 @@ def _elevation_band(text: str | None) -> dict[str, float] | None:
         ) from None
     from rmfcli.features import FeatureParams
 
-    FeatureParams(elevation_min_deg=lo, elevation_max_deg=hi)
+    try:
+        FeatureParams(elevation_min_deg=lo, elevation_max_deg=hi)
+    except ConfigError as err:
+        raise ConfigError(f"--feature-elevation {text!r}: {err}") from None
     return {"elevation_min_deg": lo, "elevation_max_deg": hi}
 
 

@@ -239,8 +239,10 @@ def _fields_of(cls: type, data: Any, where: str) -> Any:
         )
     try:
         return cls(**data)
-    except ConfigError as err:
-        raise ConfigError(f"{where}: {err}") from None
+    except ConfigError as err:  # "sectors must be …" → "features.sectors must be …"
+        message = str(err)
+        named = message.split(" ", 1)[0] in known
+        raise ConfigError(f"{where}.{message}" if named else f"{where}: {message}") from None
     except (TypeError, ValueError, OverflowError) as err:  # a value of the wrong kind
         raise ConfigError(f"{where}: {err}") from None
 
