@@ -122,3 +122,14 @@ def test_a_bundles_variant_extracts_as_a_policy_of_its_own(tmp_path: Path) -> No
     with pytest.raises(PolicyError, match=r"no variant 'nope'.*confined, stage4"):
         extract_variant(shipped_policy("oa"), "nope", tmp_path / "x.pt")
     assert not (tmp_path / "x.pt").exists()
+
+
+def test_the_old_name_still_flies_oa_with_a_note() -> None:
+    from click.testing import CliRunner
+
+    from rmfcli.cli import cli
+
+    res = CliRunner().invoke(cli, ["policy", "info", "oa-confined"])
+    assert res.exit_code == 0, res.output
+    assert "note: --policy oa-confined is now 'oa'" in res.output
+    assert str(shipped_policy("oa")) in res.output
