@@ -5,14 +5,22 @@ Open3D's readers write straight to the process's file descriptors, past Python's
 WARNING] Read PLY failed`` on stdout for a file that is not what its suffix says. What such a
 file means is rmfcli's to say, in one line (a ``RmfError``); ``native_output_silenced`` wraps
 the native call so that its chatter goes nowhere.
+
+PyBullet's extension prints ``pybullet build time: …`` on stderr when it is imported, in every
+process that imports it — the command's and each worker of ``evaluate --workers`` or ``train
+--seeds`` — so that a SIGTERM or an error was several lines. ``quiet_import`` imports such a
+module with the descriptors silenced; a failed import still raises its ``ImportError`` (a Python
+exception, raised after the descriptors are back), and nothing after the import is silenced.
 """
 
 from __future__ import annotations
 
 import contextlib
+import importlib
 import os
 import sys
 from collections.abc import Iterator
+from types import ModuleType
 
 
 @contextlib.contextmanager
@@ -40,4 +48,14 @@ def native_output_silenced() -> Iterator[None]:
             os.close(fd)
 
 
-__all__ = ["native_output_silenced"]
+def quiet_import(name: str) -> ModuleType:
+    """``importlib.import_module(name)``, the first import in a process under
+    ``native_output_silenced`` (for an extension that prints when it loads: pybullet)."""
+    module = sys.modules.get(name)
+    if module is not None:
+        return module
+    with native_output_silenced():
+        return importlib.import_module(name)
+
+
+__all__ = ["native_output_silenced", "quiet_import"]

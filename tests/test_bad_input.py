@@ -538,6 +538,22 @@ def test_native_output_silenced_restores_the_descriptors(
     assert out == "after\n" and err == ""
 
 
+def test_pybullet_is_imported_without_its_banner_and_a_failed_import_still_raises() -> None:
+    # pybullet's extension prints "pybullet build time: …" on stderr when a process imports
+    # it: in the command and in every --workers process, before.
+    code = (
+        "from rmfcli.quiet import quiet_import\n"
+        "quiet_import('pybullet').connect\n"
+        "try:\n"
+        "    quiet_import('rmfcli_no_such_module')\n"
+        "except ModuleNotFoundError as err:\n"
+        "    print('raised', err.name)\n"
+    )
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert res.returncode == 0 and res.stderr == "", res.stderr
+    assert res.stdout == "raised rmfcli_no_such_module\n"
+
+
 # -- 8: messages that tell the truth ------------------------------------------------------------
 
 

@@ -209,6 +209,28 @@ def test_sigterm_under_ray_evaluate_is_143_one_line_and_no_output(tmp_path: Path
     assert stopped >= 4
 
 
+def test_sigterm_under_local_workers_evaluate_is_143_one_line_and_no_output(
+    tmp_path: Path,
+) -> None:
+    # Each spawned worker printed pybullet's "pybullet build time: …" banner on stderr when it
+    # imported it, so a stopped `evaluate --workers 2` was three lines or more.
+    out = tmp_path / "out"
+    out.mkdir()
+    args = ["evaluate", "--policy", "oa", "--world", "straight", "--episodes", "2",
+            "--workers", "2", "--json", str(out / "e.json")]  # fmt: skip
+    stopped = 0
+    for delay, to_group in _moments("evaluate --workers", 3.0, 12.0, n=4):
+        code, stderr = _sigterm_at(args, delay, to_group)
+        if code is None:  # it finished first: a moment too late, not a failure
+            assert "pybullet" not in stderr, stderr
+            (out / "e.json").unlink()
+            continue
+        _check_one_line(code, stderr, r"(flying \d+ episode|\d+/\d+ episodes flown)")
+        assert list(out.iterdir()) == [], (delay, to_group)
+        stopped += 1
+    assert stopped >= 3
+
+
 def test_sigterm_under_ray_train_seeds_leaves_only_resumable_runs(tmp_path: Path) -> None:
     from rmfcli.rl.train import _load_run
 

@@ -83,9 +83,10 @@ class PyBulletBackend:
     """
 
     def __init__(self, max_range_m: float, threads: int = 1) -> None:
-        import pybullet as pb
-
+        from rmfcli.quiet import quiet_import
         from rmfcli.sim.physics import StaticBodies
+
+        pb: Any = quiet_import("pybullet")  # its build-time banner on stderr kept off
 
         self._pb = pb
         self._max_range_m = max_range_m

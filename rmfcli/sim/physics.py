@@ -179,8 +179,9 @@ class PhysicsWorld:
     """
 
     def __init__(self, vehicle: VehicleParams, physics_hz: float = 240.0) -> None:
-        import pybullet as pb
+        from rmfcli.quiet import quiet_import
 
+        pb: Any = quiet_import("pybullet")  # its build-time banner on stderr kept off
         self._pb = pb
         self.vehicle = vehicle
         self.dt_s = 1.0 / physics_hz
