@@ -41,7 +41,8 @@ def fly_adversary(
 
     pilot = adversary(pilot_name, features, seed=seed)
     flown = pilot if layer is None else FilteredController(pilot, features, layer)
-    env = RmfEnv(world=world, features=features)
+    # Jittered as evaluate's episodes are, so that a world's episodes differ.
+    env = RmfEnv(world=world, features=features, spawn_jitter_m=0.2)
     try:
         obs, info = env.reset(seed=seed)
         if hasattr(flown, "reset"):
