@@ -198,6 +198,9 @@ def _open3d_threads(o3d: Any, threads: int | None) -> Iterator[None]:
 def _open3d_keep(
     points: npt.NDArray[np.float64], params: SorParams, threads: int | None = None
 ) -> npt.NDArray[np.bool_]:
+    from rmfcli.quiet import quiet_import
+
+    quiet_import("open3d")  # whole: a SIGTERM mid-import exits 1 (rmfcli.quiet)
     import open3d as o3d
 
     pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points))

@@ -11,6 +11,13 @@ process that imports it — the command's and each worker of ``evaluate --worker
 --seeds`` — so that a SIGTERM or an error was several lines. ``quiet_import`` imports such a
 module with the descriptors silenced; a failed import still raises its ``ImportError`` (a Python
 exception, raised after the descriptors are back), and nothing after the import is silenced.
+
+It also imports the module whole: SIGINT and SIGTERM are held back until the import is done
+and raised then (``rmfcli.outputs.interrupts_held``). Open3D's pybind11 module, stopped half-way
+through its initialisation, leaves the tensors it had made allocated for good; at exit Open3D's
+memory statistic finds them and calls ``exit(1)`` from a C++ destructor — after Python had
+chosen 143 — so a SIGTERM during ``import open3d`` (a second or so, early in most commands) was
+exit code 1. Every ``import open3d`` comes after a ``quiet_import("open3d")``.
 """
 
 from __future__ import annotations
@@ -49,12 +56,15 @@ def native_output_silenced() -> Iterator[None]:
 
 
 def quiet_import(name: str) -> ModuleType:
-    """``importlib.import_module(name)``, the first import in a process under
-    ``native_output_silenced`` (for an extension that prints when it loads: pybullet)."""
+    """``importlib.import_module(name)``, the first import in a process whole (SIGINT and
+    SIGTERM held back until it is done) and under ``native_output_silenced`` (module
+    docstring: pybullet's banner, Open3D's half-initialised module)."""
     module = sys.modules.get(name)
     if module is not None:
         return module
-    with native_output_silenced():
+    from rmfcli.outputs import interrupts_held
+
+    with interrupts_held(), native_output_silenced():
         return importlib.import_module(name)
 
 

@@ -126,6 +126,52 @@ def test_sigterm_inside_a_finaliser_still_stops_the_command() -> None:
     assert time.monotonic() - t0 < 25
 
 
+SIGTERM_DURING_IMPORT_OPEN3D = """
+import os, signal, sys, threading, time
+from rmfcli import cli
+
+DELAY = float(sys.argv[1])  # after Open3D's extension starts loading; < 0: measure how long
+begun = {}
+
+class Watch:
+    def find_spec(self, name, path=None, target=None):
+        begun.setdefault(name, time.perf_counter())
+        if name == "open3d.pybind" and DELAY >= 0:
+            threading.Timer(DELAY, os.kill, (os.getpid(), signal.SIGTERM)).start()
+        return None
+
+@cli.cli.command("importer")
+@cli.user_errors
+def importer() -> None:
+    sys.meta_path.insert(0, Watch())
+    from rmfcli.quiet import quiet_import
+    quiet_import("open3d")
+    if DELAY < 0:
+        print(begun["open3d.visualization"] - begun["open3d.pybind"])
+        return
+    time.sleep(30)
+    print("went on")
+
+sys.argv = ["rmfcli", "importer"]
+cli.main()
+"""
+
+
+def test_sigterm_during_import_open3d_is_143() -> None:
+    # Open3D's pybind11 module stopped half-way through its initialisation keeps the tensors
+    # it had made; at exit its memory statistic finds them and calls exit(1) from a C++
+    # destructor, after Python's 143. It made test_sigterm_before_the_first_checkpoint_...
+    # exit 1 about one run in four (its SIGTERM often lands in `import open3d`); here a plain
+    # `import open3d` exits 1 for a third of these moments.
+    run = [sys.executable, "-c", SIGTERM_DURING_IMPORT_OPEN3D]
+    took = float(subprocess.run([*run, "-1"], capture_output=True, text=True, check=True).stdout)
+    for k in range(1, 10):
+        res = subprocess.run([*run, f"{took * k / 10:.3f}"], capture_output=True, text=True,
+                             timeout=60)  # fmt: skip
+        assert res.returncode == 143, (k, took, res.stdout, res.stderr[-2000:])
+        assert res.stderr == "rmfcli: error: terminated (SIGTERM)\n" and not res.stdout, res
+
+
 # -- SIGTERM under --ray ------------------------------------------------------------------------
 # A local Ray cluster's daemons start in rmfcli's process group: a SIGTERM sent to the group
 # (``timeout``, a job scheduler) once killed them under the driver, which then hung a minute and

@@ -170,6 +170,9 @@ def pyramid_distance(
 def _closest_point_scene(mesh: MeshSolid) -> Any:
     """An Embree scene of ``mesh`` for closest-point queries, kept for the next query: spawn
     sampling asks about the same world hundreds of times an epoch."""
+    from rmfcli.quiet import quiet_import
+
+    quiet_import("open3d")  # whole: a SIGTERM mid-import exits 1 (rmfcli.quiet)
     import open3d as o3d
 
     scene = o3d.t.geometry.RaycastingScene(nthreads=1)
@@ -196,6 +199,9 @@ def mesh_distance(
     out = np.zeros((len(p), len(meshes)))
     if not len(p) or not meshes:  # no Open3D import (a second) for worlds without meshes
         return out
+    from rmfcli.quiet import quiet_import
+
+    quiet_import("open3d")  # whole: a SIGTERM mid-import exits 1 (rmfcli.quiet)
     import open3d as o3d
 
     query = o3d.core.Tensor.from_numpy(np.ascontiguousarray(p, dtype=np.float32))

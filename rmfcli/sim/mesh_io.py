@@ -76,9 +76,10 @@ def read_mesh_file(path: str | os.PathLike[str], limit: int = MAX_MESH_TRIANGLES
         raise WorldError(f"{p}: cannot read the mesh file: {err.strerror or err}") from None
     if not ok:
         raise WorldError(f"{p}: not a {suffix[1:].upper()} mesh file")
-    import open3d as o3d
+    from rmfcli.quiet import native_output_silenced, quiet_import
 
-    from rmfcli.quiet import native_output_silenced
+    quiet_import("open3d")  # whole: a SIGTERM mid-import exits 1 (rmfcli.quiet)
+    import open3d as o3d
 
     o3d.utility.set_verbosity_level(o3d.utility.VerbosityLevel.Error)
     with native_output_silenced():  # RPly's lines on a truncated PLY: the error below says it

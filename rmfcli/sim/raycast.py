@@ -26,6 +26,9 @@ class MeshRaycaster:
         triangles: npt.NDArray[np.integer],
         threads: int = 1,
     ) -> None:
+        from rmfcli.quiet import quiet_import
+
+        quiet_import("open3d")  # whole: a SIGTERM mid-import exits 1 (rmfcli.quiet)
         import open3d as o3d
 
         self._o3d = o3d

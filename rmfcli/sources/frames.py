@@ -116,9 +116,10 @@ def _read_records(
         rec = np.fromfile(path, dtype="<f4").reshape(-1, 4)
         pts, fields["intensity"] = rec[:, :3], rec[:, 3]
     else:
-        import open3d as o3d
+        from rmfcli.quiet import native_output_silenced, quiet_import
 
-        from rmfcli.quiet import native_output_silenced
+        quiet_import("open3d")  # whole: a SIGTERM mid-import exits 1 (rmfcli.quiet)
+        import open3d as o3d
 
         # A file that is not what its suffix says: RPly's lines go to the descriptors, past
         # sys.stdout, and Open3D's ANSI warning through its logger (to sys.stdout where Python
