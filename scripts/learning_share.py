@@ -68,7 +68,9 @@ def main() -> None:
         n, k, c = o["episodes"], o["successes"], o["collisions"]
         s_lo, s_hi = wilson(k, n)
         c_lo, c_hi = wilson(c, n)
-        layer = "on" if report.get("safety_layer") else "off"
+        # Reports before the layer was pinned name its settings as ``safety_filter``.
+        behind = report.get("safety_layer", report.get("safety_filter"))
+        layer = "off" if behind is None else "on"
         if path == loaded[0][0]:
             vs = "—"
         else:
