@@ -300,3 +300,43 @@ def test_sigterm_under_ray_train_seeds_leaves_only_resumable_runs(tmp_path: Path
             hidden = [p.name for p in run.iterdir() if p.name.startswith(".")]
             assert hidden == [(run / "checkpoint").resolve().name], hidden
     assert stopped >= 4
+
+
+def test_sigterm_at_any_moment_of_map_leaves_all_of_its_files_or_none(tmp_path: Path) -> None:
+    """`rmfcli map` writes a world, its mesh and the points as one set: a SIGTERM at 6 random
+    moments of a run leaves all three or none (and no temporary file), exits 143 with one line
+    — or, done before the signal, 0; or, signalled while Python itself starts, before any
+    handler of rmfcli's exists, dies of it with nothing written."""
+    bag = fx.write_ros1(tmp_path / "in.bag")
+    script = "import sys\nfrom rmfcli.cli import main\nsys.argv = ['rmfcli', *sys.argv[1:]]\nmain()"
+    cmd = [sys.executable, "-c", script, "map", str(bag), "--no-filter", "-o"]
+    env = {**os.environ, "RMFCLI_DATA_DIR": str(tmp_path / "cache")}
+    (tmp_path / "full").mkdir()
+    t0 = time.perf_counter()
+    subprocess.run([*cmd, "full/m.yaml"], cwd=tmp_path, env=env, check=True, capture_output=True)
+    full = time.perf_counter() - t0
+    made = sorted(p.name for p in (tmp_path / "full").iterdir())
+    assert made == ["m.ply", "m.points.ply", "m.yaml"], made
+    rng = random.Random(29)
+    stopped = 0
+    for i in range(6):
+        out = tmp_path / f"run{i}"
+        out.mkdir()
+        proc = subprocess.Popen(
+            [*cmd, str(out / "m.yaml")], cwd=tmp_path, env=env,
+            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        )  # fmt: skip
+        time.sleep(rng.uniform(0.2, 1.0) * full)
+        proc.send_signal(signal.SIGTERM)
+        _, err = proc.communicate(timeout=60)
+        left = sorted(p.name for p in out.iterdir())  # hidden temporaries included
+        assert left in ([], made), (i, left)
+        if proc.returncode == 143:
+            stopped += 1
+            assert err == "rmfcli: error: terminated (SIGTERM)\n", err
+            assert left == []  # stopped: nothing of the set
+        elif proc.returncode == -signal.SIGTERM:  # before Python ran rmfcli's handler at all
+            assert left == [], left
+        else:
+            assert proc.returncode == 0 and left == made, (proc.returncode, err)
+    assert stopped >= 1  # at least one of the moments fell inside the run
