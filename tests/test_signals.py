@@ -5,6 +5,7 @@ from __future__ import annotations
 import os
 import random
 import re
+import shutil
 import signal
 import subprocess
 import sys
@@ -246,7 +247,13 @@ def test_sigterm_under_ray_evaluate_is_143_one_line_and_no_output(tmp_path: Path
     stopped = 0
     for delay, to_group in _moments("evaluate", 0.5, 9.0):
         code, stderr = _sigterm_at(args, delay, to_group)
-        if code is None:  # it finished first: a moment too late, not a failure
+        for _ in range(3):  # it finished first (a fast machine): try again, earlier
+            if code is not None:
+                break
+            (out / "e.json").unlink()
+            delay /= 2
+            code, stderr = _sigterm_at(args, delay, to_group)
+        if code is None:
             (out / "e.json").unlink()
             continue
         _check_one_line(code, stderr, r"(flying \d+ episode|\d+/\d+ episodes flown)")
@@ -267,8 +274,14 @@ def test_sigterm_under_local_workers_evaluate_is_143_one_line_and_no_output(
     stopped = 0
     for delay, to_group in _moments("evaluate --workers", 3.0, 12.0, n=4):
         code, stderr = _sigterm_at(args, delay, to_group)
-        if code is None:  # it finished first: a moment too late, not a failure
+        for _ in range(3):  # it finished first (a fast machine): try again, earlier
+            if code is not None:
+                break
             assert "pybullet" not in stderr, stderr
+            (out / "e.json").unlink()
+            delay /= 2
+            code, stderr = _sigterm_at(args, delay, to_group)
+        if code is None:
             (out / "e.json").unlink()
             continue
         _check_one_line(code, stderr, r"(flying \d+ episode|\d+/\d+ episodes flown)")
@@ -286,8 +299,14 @@ def test_sigterm_under_ray_train_seeds_leaves_only_resumable_runs(tmp_path: Path
     for k, (delay, to_group) in enumerate(_moments("train", 1.0, 14.0)):
         out = tmp_path / f"sweep-{k}"
         code, stderr = _sigterm_at([*args, "--out", str(out)], delay, to_group)
-        if code is None:
+        for _ in range(3):  # done before the signal (a fast machine): try again, earlier
+            if code is not None:
+                break
             assert (out / "sweep.json").is_file()
+            shutil.rmtree(out)
+            delay /= 2
+            code, stderr = _sigterm_at([*args, "--out", str(out)], delay, to_group)
+        if code is None:
             continue
         _check_one_line(code, stderr, r"$^")  # nothing else on stderr
         stopped += 1
