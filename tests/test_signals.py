@@ -251,7 +251,7 @@ def test_sigterm_under_ray_evaluate_is_143_one_line_and_no_output(tmp_path: Path
             if code is not None:
                 break
             (out / "e.json").unlink()
-            delay /= 2
+            delay = max(0.5, delay / 2)  # never before the earliest moment
             code, stderr = _sigterm_at(args, delay, to_group)
         if code is None:
             (out / "e.json").unlink()
@@ -279,7 +279,7 @@ def test_sigterm_under_local_workers_evaluate_is_143_one_line_and_no_output(
                 break
             assert "pybullet" not in stderr, stderr
             (out / "e.json").unlink()
-            delay /= 2
+            delay = max(3.0, delay / 2)  # never before the earliest moment
             code, stderr = _sigterm_at(args, delay, to_group)
         if code is None:
             (out / "e.json").unlink()
@@ -304,7 +304,7 @@ def test_sigterm_under_ray_train_seeds_leaves_only_resumable_runs(tmp_path: Path
                 break
             assert (out / "sweep.json").is_file()
             shutil.rmtree(out)
-            delay /= 2
+            delay = max(1.0, delay / 2)  # never before the earliest moment
             code, stderr = _sigterm_at([*args, "--out", str(out)], delay, to_group)
         if code is None:
             continue
