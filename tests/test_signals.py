@@ -10,6 +10,7 @@ import signal
 import subprocess
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import bag_fixtures as fx
@@ -239,6 +240,22 @@ def _moments(name: str, lo: float, hi: float, n: int = 5) -> list[tuple[float, b
     return [(rng.uniform(lo, hi), k % 2 == 1) for k in range(n)]
 
 
+def _sigterm_in_time(
+    args: list[str], delay: float, to_group: bool, earliest: float, finished: Callable[[str], None]
+) -> tuple[int | None, str, float]:
+    """``_sigterm_at``; where the command finished before the signal (a fast machine), call
+    ``finished(stderr)`` (check and clear its outputs) and try again earlier — halving the delay,
+    never below ``earliest`` — up to three times. (code or None, stderr, the delay used)."""
+    code, stderr = _sigterm_at(args, delay, to_group)
+    for _ in range(3):
+        if code is not None:
+            break
+        finished(stderr)
+        delay = max(earliest, delay / 2)
+        code, stderr = _sigterm_at(args, delay, to_group)
+    return code, stderr, delay
+
+
 def test_sigterm_under_ray_evaluate_is_143_one_line_and_no_output(tmp_path: Path) -> None:
     out = tmp_path / "out"
     out.mkdir()
@@ -246,13 +263,9 @@ def test_sigterm_under_ray_evaluate_is_143_one_line_and_no_output(tmp_path: Path
             "--ray", "auto", "--json", str(out / "e.json")]  # fmt: skip
     stopped = 0
     for delay, to_group in _moments("evaluate", 0.5, 9.0):
-        code, stderr = _sigterm_at(args, delay, to_group)
-        for _ in range(3):  # it finished first (a fast machine): try again, earlier
-            if code is not None:
-                break
-            (out / "e.json").unlink()
-            delay = max(0.5, delay / 2)  # never before the earliest moment
-            code, stderr = _sigterm_at(args, delay, to_group)
+        code, stderr, delay = _sigterm_in_time(
+            args, delay, to_group, 0.5, lambda _err: (out / "e.json").unlink()
+        )
         if code is None:
             (out / "e.json").unlink()
             continue
@@ -271,18 +284,16 @@ def test_sigterm_under_local_workers_evaluate_is_143_one_line_and_no_output(
     out.mkdir()
     args = ["evaluate", "--policy", "oa", "--world", "straight", "--episodes", "2",
             "--workers", "2", "--json", str(out / "e.json")]  # fmt: skip
+
+    def finished(stderr: str) -> None:
+        assert "pybullet" not in stderr, stderr
+        (out / "e.json").unlink()
+
     stopped = 0
     for delay, to_group in _moments("evaluate --workers", 3.0, 12.0, n=4):
-        code, stderr = _sigterm_at(args, delay, to_group)
-        for _ in range(3):  # it finished first (a fast machine): try again, earlier
-            if code is not None:
-                break
-            assert "pybullet" not in stderr, stderr
-            (out / "e.json").unlink()
-            delay = max(3.0, delay / 2)  # never before the earliest moment
-            code, stderr = _sigterm_at(args, delay, to_group)
+        code, stderr, delay = _sigterm_in_time(args, delay, to_group, 3.0, finished)
         if code is None:
-            (out / "e.json").unlink()
+            finished(stderr)
             continue
         _check_one_line(code, stderr, r"(flying \d+ episode|\d+/\d+ episodes flown)")
         assert list(out.iterdir()) == [], (delay, to_group)
@@ -298,15 +309,16 @@ def test_sigterm_under_ray_train_seeds_leaves_only_resumable_runs(tmp_path: Path
     stopped = 0
     for k, (delay, to_group) in enumerate(_moments("train", 1.0, 14.0)):
         out = tmp_path / f"sweep-{k}"
-        code, stderr = _sigterm_at([*args, "--out", str(out)], delay, to_group)
-        for _ in range(3):  # done before the signal (a fast machine): try again, earlier
-            if code is not None:
-                break
+
+        def finished(_err: str, out: Path = out) -> None:
             assert (out / "sweep.json").is_file()
             shutil.rmtree(out)
-            delay = max(1.0, delay / 2)  # never before the earliest moment
-            code, stderr = _sigterm_at([*args, "--out", str(out)], delay, to_group)
+
+        code, stderr, delay = _sigterm_in_time(
+            [*args, "--out", str(out)], delay, to_group, 1.0, finished
+        )
         if code is None:
+            finished(stderr)
             continue
         _check_one_line(code, stderr, r"$^")  # nothing else on stderr
         stopped += 1
